@@ -25,3 +25,14 @@ class StoreError(CosurgError):
 
 class RobotError(CosurgError):
     """A robot backend is unknown, unavailable or was used wrongly."""
+
+
+class ConformanceError(ConfigError):
+    """An implementation of a swap point (robot backend, input device) breaks its contract.
+
+    Raised by the ``check_*`` conformance functions, each message naming the sub-check.
+    """
+
+
+class DeviceError(CosurgError):
+    """An input device is missing, unavailable or stopped answering."""

@@ -1,0 +1,441 @@
+"""Live input devices: a raw device stream -> safety checks -> teleoperation -> hand [mm, task].
+
+This is the contract between the input devices (``cosurg.operators.udp``, ``replay``,
+``spacemouse``, ``gamepad``, ``browser``) and the real-time loop (``cosurg live``).
+
+**Layers.**
+
+1. A :class:`DeviceSource` is a raw stream of :class:`RawSample` (handle position in the
+   *device* frame [mm], buttons, receive time). It validates what it receives, rejects and
+   counts bad data (:meth:`DeviceSource.counters`) and keeps only the newest accepted sample,
+   which :meth:`DeviceSource.latest` returns without ever blocking the control loop.
+2. :class:`LiveInput` wraps a source as a :class:`cosurg.operators.base.InputDevice`:
+   ``read(t_s, tool_mm)`` returns the hand in the *task* frame [mm] after
+   :class:`cosurg.task.mapping.Teleoperation` (motion scale 0.2, rotation, clutch), and after
+   each call :attr:`LiveInput.status` (a :class:`LiveStatus`, updated in place) tells the loop
+   whether it must hold the tool this tick.
+3. :func:`make_device_source` is the only place that names concrete sources:
+   ``"udp"``, ``"spacemouse"``, ``"gamepad"``, ``"browser"``, ``"replay:FILE"``. (The
+   ``simulated`` device of ``cosurg live`` is a :class:`~cosurg.operators.SimulatedParticipant`
+   and is not a source.)
+
+**Contract of** :class:`RawSample` (frozen, slots): ``position_mm`` (3,) float64 handle
+position, device frame [mm] (read-only array); ``t_device_s`` device clock [s] (may be NaN;
+informational, never used for control); ``t_recv_s`` ``time.monotonic()`` (or the source's
+``clock``) at receipt [s]; ``engaged`` clutch engaged = the hand drives the tool; ``start``
+start/next button held; ``estop`` e-stop requested; ``seq`` sequence number.
+
+**Contract of** :class:`DeviceSource`: ``name: str``; ``has_clutch: bool`` (True if the
+device has a physical clutch / dead-man button that the participant can release and
+re-engage); ``open()`` starts sockets/threads, idempotent, may raise :class:`DeviceError`;
+``latest() -> RawSample | None`` newest accepted sample, non-blocking, thread-safe;
+``counters() -> dict[str, int]`` with at least ``received`` and ``accepted`` and one count per
+rejection reason of the source (UDP: ``bad_size``, ``bad_magic``, ``bad_version``,
+``bad_flags``, ``non_finite``, ``out_of_range``, ``stale_seq``, ``flood_dropped``), such that
+``received == accepted + sum(rejections)``; ``close()`` idempotent.
+:func:`check_device_source` checks a source's conformance.
+
+**Safety rules of** :class:`LiveInput` (``status.reason``, first that applies):
+
+- ``"estop"``: a fresh sample had the e-stop bit, or :meth:`LiveInput.trigger_estop` was called
+  (page button, Ctrl-C). Latched until :meth:`LiveInput.reset`. Held.
+- ``"waiting"``: no sample yet since :meth:`LiveInput.open`. Held; the hand is the start.
+- ``"dropout"``: the newest sample is older than ``timeout_s`` (30 ms), or a dropout happened
+  and has not been cleared yet. Held; the returned hand is the last valid one. A device with
+  a clutch (``has_clutch``) clears it only with a *fresh engaged edge* (a fresh sample with
+  ``engaged`` False, then one with ``engaged`` True): holding the clutch through a dropout is
+  not enough, as on the dVRK. A device with no clutch (replay, browser, SpaceMouse) clears it
+  on the first fresh sample. Either way the hand-to-handle offset is re-registered at that
+  sample, so the hand is continuous (no jump) and the tool never jumps.
+- ``"bad_sample"``: a non-finite sample reached :class:`LiveInput` (sources reject them;
+  this is a second guard). Held; the sample is never applied.
+- ``"clutch"``: the clutch is open (``engaged`` False). Held; re-engaging re-anchors.
+- ``"ok"``: the hand follows the handle; not held.
+
+On every hold the returned hand is the last valid hand, so a loop that ignores ``held``
+still never sees a jump or a bad value; but the loop must skip the autonomy step and hold the
+tool when ``status.held``. ``status.start_pressed`` is the rising edge of the start button
+since the previous ``read`` (reported even while held), ``status.estop`` the latched
+e-stop, ``status.age_s`` the age of the newest sample [s] (inf if none), plus ``engaged``
+and ``seq`` of the newest sample (additions to the issue's contract).
+
+``reset(reference_mm, start_mm, target_mm, period_s, seed)`` opens the source if needed,
+clears the e-stop and the dropout state, and anchors the current handle (or, if no sample
+has arrived yet, the first fresh one) to the hand ``start_mm``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cosurg.errors import ConfigError
+from cosurg.task.mapping import TeleopConfig, Teleoperation
+
+FloatArray = NDArray[np.float64]
+
+MAX_COORD_MM = 10_000.0
+"""Largest accepted |coordinate| of a device handle [mm]; beyond it a sample is rejected."""
+
+DEFAULT_TIMEOUT_S = 0.03
+"""No fresh sample for this long is a dropout [s] (issue #7 §5)."""
+
+REASONS = ("ok", "waiting", "dropout", "bad_sample", "clutch", "estop")
+"""Every value of :attr:`LiveStatus.reason`."""
+
+
+@dataclass(frozen=True, slots=True)
+class RawSample:
+    """One device sample as received (see the module docstring).
+
+    Attributes:
+        position_mm: (3,) handle position in the device frame [mm], read-only.
+        t_device_s: device clock [s], NaN if the device has none.
+        t_recv_s: source clock (``time.monotonic()``) at receipt [s].
+        engaged: clutch engaged (the hand drives the tool).
+        start: start/next button held.
+        estop: e-stop requested.
+        seq: sequence number.
+    """
+
+    position_mm: FloatArray
+    t_device_s: float
+    t_recv_s: float
+    engaged: bool
+    start: bool
+    estop: bool
+    seq: int
+
+
+def make_sample(
+    position_mm: ArrayLike,
+    t_recv_s: float,
+    *,
+    t_device_s: float = math.nan,
+    engaged: bool = True,
+    start: bool = False,
+    estop: bool = False,
+    seq: int = 0,
+) -> RawSample:
+    """A :class:`RawSample` with a fresh read-only float64 copy of ``position_mm`` (3,)."""
+    p = np.array(position_mm, dtype=np.float64).reshape(3)
+    p.flags.writeable = False
+    return RawSample(p, float(t_device_s), float(t_recv_s), bool(engaged), bool(start),
+                     bool(estop), int(seq))
+
+
+def sample_is_valid(s: RawSample) -> bool:
+    """True if the handle position is finite and within ``MAX_COORD_MM`` on every axis."""
+    p = s.position_mm
+    x, y, z = float(p[0]), float(p[1]), float(p[2])
+    return (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+            and abs(x) <= MAX_COORD_MM and abs(y) <= MAX_COORD_MM and abs(z) <= MAX_COORD_MM)
+
+
+@runtime_checkable
+class DeviceSource(Protocol):
+    """A raw device stream (see the module docstring for the full contract)."""
+
+    name: str
+    has_clutch: bool
+
+    def open(self) -> None:
+        """Start sockets/threads (idempotent). Raises DeviceError if the device is absent."""
+        ...
+
+    def latest(self) -> RawSample | None:
+        """Newest accepted sample, or None before the first; never blocks."""
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """A copy of the counts: received, accepted and one per rejection reason."""
+        ...
+
+    def close(self) -> None:
+        """Stop and release (idempotent)."""
+        ...
+
+
+def check_device_source(src: object, *, wait_s: float = 2.0) -> None:
+    """Conformance check for a :class:`DeviceSource` that is streaming (or will once opened).
+
+    Opens ``src`` (twice: ``open`` must be idempotent), waits up to ``wait_s`` for a
+    sample, checks its fields, that ``latest`` is fast and that the counters add up
+    (``received == accepted + rejections``), then closes it twice.
+
+    Raises:
+        ConfigError: naming the source and what was wrong.
+    """
+    who = f"device source {type(src).__name__}"
+    for attr in ("open", "latest", "counters", "close"):
+        if not callable(getattr(src, attr, None)):
+            raise ConfigError(f"{who}: missing method {attr}()")
+    if not isinstance(getattr(src, "name", None), str):
+        raise ConfigError(f"{who}: missing attribute name: str")
+    if not isinstance(getattr(src, "has_clutch", None), bool):
+        raise ConfigError(f"{who}: missing attribute has_clutch: bool")
+    assert isinstance(src, DeviceSource)
+    src.open()
+    src.open()
+    try:
+        deadline = time.monotonic() + wait_s
+        s = src.latest()
+        while s is None and time.monotonic() < deadline:
+            time.sleep(0.002)
+            s = src.latest()
+        if s is None:
+            raise ConfigError(f"{who}: no sample within {wait_s} s of open()")
+        if not isinstance(s, RawSample):
+            raise ConfigError(f"{who}: latest() returned {type(s).__name__}, not RawSample")
+        p = s.position_mm
+        if not (isinstance(p, np.ndarray) and p.shape == (3,) and p.dtype == np.float64):
+            raise ConfigError(f"{who}: position_mm must be a float64 (3,) array, got {p!r}")
+        if p.flags.writeable:
+            raise ConfigError(f"{who}: position_mm must be read-only")
+        if not sample_is_valid(s):
+            raise ConfigError(f"{who}: latest() returned an invalid position {p}")
+        if not (math.isfinite(s.t_recv_s) and s.t_recv_s <= time.monotonic() + 1e-3):
+            raise ConfigError(f"{who}: t_recv_s {s.t_recv_s} is not a past monotonic time")
+        t0 = time.perf_counter()
+        for _ in range(100):
+            src.latest()
+        per_call_s = (time.perf_counter() - t0) / 100
+        if per_call_s > 1e-3:
+            raise ConfigError(f"{who}: latest() takes {per_call_s * 1e6:.0f} us; "
+                              "it must not block the control loop")
+        c = src.counters()
+        if not (isinstance(c, dict) and "received" in c and "accepted" in c
+                and all(isinstance(v, int) for v in c.values())):
+            raise ConfigError(f"{who}: counters() must be a dict of ints with 'received' "
+                              f"and 'accepted', got {c!r}")
+        rejected = sum(v for k, v in c.items() if k not in _INFO_COUNTERS)
+        if c["received"] != c["accepted"] + rejected:
+            raise ConfigError(f"{who}: counters do not add up: {c}")
+        if c is src.counters():
+            raise ConfigError(f"{who}: counters() must return a copy")
+    finally:
+        src.close()
+        src.close()
+
+
+_INFO_COUNTERS = frozenset({"received", "accepted", "resyncs", "read_errors", "events"})
+"""Counters that are not rejection reasons (not part of ``received == accepted + ...``)."""
+
+
+class LiveStatus:
+    """What :meth:`LiveInput.read` decided this tick (one object, updated in place).
+
+    Attributes:
+        held: the loop must hold the tool this tick (no autonomy step, no hand motion).
+        reason: one of :data:`REASONS`.
+        start_pressed: rising edge of the start button since the previous read.
+        estop: e-stop latched (until :meth:`LiveInput.reset`).
+        age_s: age of the newest sample [s] (inf if none).
+        engaged: clutch engaged in the newest sample.
+        seq: sequence number of the newest sample (-1 if none).
+    """
+
+    __slots__ = ("held", "reason", "start_pressed", "estop", "age_s", "engaged", "seq")
+
+    def __init__(self) -> None:
+        self.held = True
+        self.reason = "waiting"
+        self.start_pressed = False
+        self.estop = False
+        self.age_s = math.inf
+        self.engaged = False
+        self.seq = -1
+
+    def __repr__(self) -> str:
+        return ("LiveStatus(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
+                + ")")
+
+
+class LiveInput:
+    """A :class:`DeviceSource` as an :class:`~cosurg.operators.base.InputDevice`.
+
+    Args:
+        source: the raw stream.
+        teleop: motion scale and rotation device -> task (defaults: scale 0.2, identity).
+        timeout_s: a sample older than this is a dropout [s] (30 ms).
+        clock: the clock of the sources' ``t_recv_s`` (``time.monotonic``).
+    """
+
+    def __init__(
+        self,
+        source: DeviceSource,
+        teleop: TeleopConfig | None = None,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0.0):
+            raise ConfigError(f"live input timeout_s: expected a finite value > 0 s, "
+                              f"got {timeout_s}")
+        self.source = source
+        self.name = getattr(source, "name", type(source).__name__)
+        self.timeout_s = float(timeout_s)
+        self._clock = clock
+        self._teleop = Teleoperation(teleop)
+        self.status = LiveStatus()
+        self._hand = np.zeros(3)
+        self._opened = False
+        self._estop = False
+        self._need_anchor = True  # re-register handle -> hand at the next usable sample
+        self._need_edge = False  # (clutched devices) a dropout waits for an engaged edge
+        self._prev_engaged = False
+        self._prev_start = False
+        self._last_seq = -1
+
+    @property
+    def has_clutch(self) -> bool:
+        return bool(getattr(self.source, "has_clutch", False))
+
+    def open(self) -> None:
+        """Open the source (idempotent), so that start presses are seen before a trial."""
+        if not self._opened:
+            self.source.open()
+            self._opened = True
+
+    def trigger_estop(self) -> None:
+        """Latch the e-stop (page button, Ctrl-C); cleared by :meth:`reset`."""
+        self._estop = True
+        self.status.estop = True
+
+    def counters(self) -> dict[str, int]:
+        """The source's counters (stored per trial)."""
+        return self.source.counters()
+
+    def reset(
+        self,
+        reference_mm: ArrayLike,
+        start_mm: ArrayLike,
+        target_mm: ArrayLike,
+        period_s: float,
+        seed: int | None = None,
+    ) -> FloatArray:
+        """Start a trial: anchor the current handle (or the first fresh one) to ``start_mm``.
+
+        Returns:
+            (3,) the start hand position [mm, task].
+        """
+        start = np.asarray(start_mm, dtype=np.float64)
+        if start.shape != (3,) or not np.all(np.isfinite(start)):
+            raise ConfigError(f"live input start_mm: expected a finite (3,) position [mm], "
+                              f"got {start_mm!r}")
+        self.open()
+        self._hand[:] = start
+        self._estop = False
+        self._need_anchor = True
+        self._need_edge = False
+        s = self.source.latest()
+        self._prev_start = bool(s.start) if s is not None else False
+        self._prev_engaged = bool(s.engaged) if s is not None else False
+        st = self.status
+        st.held, st.reason, st.start_pressed, st.estop = True, "waiting", False, False
+        st.age_s, st.engaged, st.seq = math.inf, False, -1
+        return start.copy()
+
+    def read(self, t_s: float, tool_mm: ArrayLike) -> FloatArray:
+        """Hand position (3,) [mm, task frame] for this tick; see :attr:`status`.
+
+        ``t_s`` and ``tool_mm`` are not used: a live hand does not depend on them.
+        """
+        st = self.status
+        s = self.source.latest()
+        if s is None:
+            st.start_pressed = False
+            st.estop = self._estop
+            st.age_s = math.inf
+            st.held, st.reason = True, ("estop" if self._estop else "waiting")
+            return self._hand.copy()
+        age = self._clock() - s.t_recv_s
+        fresh = age <= self.timeout_s
+        st.age_s = age
+        st.seq = s.seq
+        st.engaged = s.engaged
+        st.start_pressed = s.start and not self._prev_start
+        self._prev_start = s.start
+        if s.estop and fresh:
+            self._estop = True
+        st.estop = self._estop
+        valid = sample_is_valid(s)
+        if self._estop:
+            reason = "estop"
+        elif not fresh:
+            reason = "dropout"
+            self._need_anchor = True
+            self._need_edge = self.has_clutch
+        elif not valid:
+            reason = "bad_sample"
+        elif not s.engaged:
+            reason = "clutch"
+            self._need_anchor = True
+            self._need_edge = False
+        elif self._need_edge and self._prev_engaged:
+            reason = "dropout"  # still engaged since the dropout: wait for a re-engage
+        else:
+            reason = "ok"
+        if fresh and valid:
+            self._prev_engaged = s.engaged
+        if reason == "ok":
+            if self._need_anchor:
+                self._teleop.reset(s.position_mm, self._hand)
+                self._need_anchor = self._need_edge = False
+            self._hand[:] = self._teleop.map(s.position_mm)
+        st.held = reason != "ok"
+        st.reason = reason
+        return self._hand.copy()
+
+    def close(self) -> None:
+        """Close the source."""
+        self.source.close()
+        self._opened = False
+
+
+# -- registry --------------------------------------------------------------------------
+
+DEVICE_NAMES = ("udp", "spacemouse", "gamepad", "browser", "replay:FILE")
+"""The device specs :func:`make_device_source` accepts."""
+
+
+def make_device_source(spec: str, **kw: Any) -> DeviceSource:
+    """The source named by ``spec``: "udp", "spacemouse", "gamepad", "browser", "replay:FILE".
+
+    Keyword arguments go to the source's constructor (e.g. ``port=`` for "udp").
+
+    Raises:
+        ConfigError: an unknown name, a missing replay file name, or an option the source
+            does not take.
+    """
+    name, _, arg = str(spec).partition(":")
+    cls: Any
+    args: tuple[Any, ...] = ()
+    if name == "udp" and not arg:
+        from cosurg.operators.udp import UDPSource as cls
+    elif name == "spacemouse" and not arg:
+        from cosurg.operators.spacemouse import SpaceMouseSource as cls
+    elif name == "gamepad" and not arg:
+        from cosurg.operators.gamepad import GamepadSource as cls
+    elif name == "browser" and not arg:
+        from cosurg.operators.browser import BrowserSource as cls
+    elif name == "replay":
+        if not arg:
+            raise ConfigError(f"device {spec!r}: expected replay:FILE with a t,x,y,z CSV file")
+        from cosurg.operators.replay import ReplaySource as cls
+        args = (arg,)
+    else:
+        raise ConfigError(f"device {spec!r}: unknown device; expected one of "
+                          f"{', '.join(DEVICE_NAMES)}")
+    try:
+        inspect.signature(cls).bind(*args, **kw)
+    except TypeError as exc:
+        raise ConfigError(f"device {spec!r}: {exc}") from None
+    src: DeviceSource = cls(*args, **kw)
+    return src

@@ -17,13 +17,13 @@ import argparse
 import numpy as np
 
 from cosurg.demos import N_BUNDLED, load_bundled
-from cosurg.lfd import GridMDP, IRLConfig, discretise, make_irl, summarise
+from cosurg.lfd import GridMDP, IRLConfig, IRLHistory, discretise, evaluate_policy, make_irl
 
 
-def first_good(history: np.ndarray) -> tuple[int, float]:
+def first_good(h: IRLHistory) -> tuple[int, float]:
     """(iterations, seconds) until reached and demo_match >= 0.9, or (-1, nan)."""
-    ok = np.flatnonzero((history[:, 5] > 0) & (history[:, 4] >= 0.9))
-    return (int(history[ok[0], 0]), float(history[ok[0], 3])) if ok.size else (-1, float("nan"))
+    ok = np.flatnonzero(h.reached & (h.demo_match >= 0.9))
+    return (int(h.episode[ok[0]]), float(h.elapsed_s[ok[0]])) if ok.size else (-1, float("nan"))
 
 
 def main() -> None:
@@ -47,24 +47,22 @@ def main() -> None:
                 demo = load_bundled(n)
                 states = discretise(mdp, demo.positions)
                 res = make_irl(algo, mdp, cfg, seed=args.seed).fit(states)
-                s = summarise(
-                    mdp, res.q, res.path, states, demo.start, res.history[:, 1], seed=args.seed
-                )
+                s = evaluate_policy(mdp, res, states, demo.start, seed=args.seed)
                 it_good, t_good = first_good(res.history)
                 per_it_ms = 1e3 * res.wall_s / len(res.history)
                 totals.setdefault(key, []).append(
                     {
                         "wall": res.wall_s,
                         "per_it": per_it_ms,
-                        "sr": s["success_rate"],
-                        "conv": s["convergence_episode"],
+                        "sr": s.success_rate,
+                        "conv": s.convergence_episode,
                         "good": it_good,
                     }
                 )
                 print(
                     f"{key:<16} {n:>4} {per_it_ms:>8.2f}ms {res.wall_s:>7.2f}s "
-                    f"{it_good:>6} {t_good:>6.2f}s {100 * s['success_rate']:>7.1f}% "
-                    f"{s['convergence_episode']:>6} {s['demo_match']:>6.2f}"
+                    f"{it_good:>6} {t_good:>6.2f}s {100 * s.success_rate:>7.1f}% "
+                    f"{s.convergence_episode:>6} {s.demo_match:>6.2f}"
                 )
     print("\nmeans over the four demonstrations")
     for key, rows in totals.items():

@@ -14,6 +14,6 @@ print(f"demonstration: {len(demo.t)} samples, {demo.length_mm:.1f} mm, {demo.dur
 
 done = learn(demo.positions, algo="deep", seed=0)
 s = done.summary
-print(f"demo cells: {s['demo_cells']}, greedy path reaches the target: {s['reached_target']}")
-print(f"demo match {s['demo_match']:.2f}, success rate from 200 starts {s['success_rate']:.1%}")
-print(f"converged after {s['convergence_episode']} of {s['updates']} updates, {s['wall_s']:.2f} s")
+print(f"demo cells: {s.demo_cells}, greedy path reaches the target: {s.reached_target}")
+print(f"demo match {s.demo_match:.2f}, success rate from 200 starts {s.success_rate:.1%}")
+print(f"converged after {s.convergence_episode} of {s.updates} updates, {s.wall_s:.2f} s")

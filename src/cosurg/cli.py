@@ -86,7 +86,7 @@ def cmd_learn(args: argparse.Namespace) -> int:
             # is itself a valid demonstration.
             t = np.linspace(0.0, demo.duration_s, len(centres))
             Demonstration(t, centres).save(d / "learned_path.csv")
-            entry = done.summary
+            entry = done.summary.to_dict()
             summary[algo] = entry
             histories[algo] = res.history
             lines.append(
@@ -96,7 +96,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
             )
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if len(algos) == 2:
-            plot_learning_curves(histories, out / "learning_curves.png", title=demo.name)
+            fig = plot_learning_curves(histories, title=demo.name)
+            fig.savefig(out / "learning_curves.png", dpi=120)
         _write_config(
             out,
             "learn",

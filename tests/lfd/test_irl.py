@@ -5,7 +5,7 @@ import pytest
 
 from cosurg.demos import load_bundled
 from cosurg.errors import ConfigError
-from cosurg.lfd import GridMDP, IRLConfig, demo_match, discretise, make_irl, summarise
+from cosurg.lfd import GridMDP, IRLConfig, demo_match, discretise, evaluate_policy, make_irl
 from cosurg.lfd.evaluate import convergence_episode, paper_return
 from cosurg.lfd.soft_vi import soft_value_iteration
 
@@ -24,7 +24,9 @@ def test_learned_greedy_path_reaches_target_and_matches_demo(mdp, algo, n):
     assert demo_match(res.path, states) >= 0.9
     assert res.reward.shape == (22**3,) and np.all(np.abs(res.reward) <= 1)
     assert res.q.shape == (22**3, 26) and np.all(np.isfinite(res.q))
-    assert res.history.shape == (IRLConfig().iterations, 6)
+    assert len(res.history) == IRLConfig().iterations
+    np.testing.assert_array_equal(res.history.episode, np.arange(1, len(res.history) + 1))
+    assert res.history.reached[-1] and res.history.demo_match[-1] == demo_match(res.path, states)
 
 
 @pytest.mark.slow
@@ -33,9 +35,9 @@ def test_sampled_deep_converges_within_1000_episodes(mdp, n):
     d = load_bundled(n)
     states = discretise(mdp, d.positions)
     res = make_irl("deep", mdp, IRLConfig(estimator="sampled", episodes=1000), seed=0).fit(states)
-    s = summarise(mdp, res.q, res.path, states, d.start, res.history[:, 1])
-    assert s["reached_target"] and s["demo_match"] >= 0.9
-    assert s["convergence_episode"] < 1000
+    s = evaluate_policy(mdp, res, states, d.start)
+    assert s.reached_target and s.demo_match >= 0.9
+    assert s.convergence_episode < 1000
 
 
 @pytest.mark.parametrize("estimator", ["exact", "sampled"])
@@ -46,7 +48,8 @@ def test_seeded_runs_are_deterministic(mdp, estimator):
     b = make_irl("deep", mdp, cfg, seed=7).fit(states)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.reward, b.reward)
-    np.testing.assert_array_equal(a.history[:, :3], b.history[:, :3])
+    for name in ("episode", "returns", "grad_norm", "demo_match", "reached"):
+        np.testing.assert_array_equal(getattr(a.history, name), getattr(b.history, name))
 
 
 def test_entropy_pitfall_is_real_and_the_step_cost_prevents_it(mdp):

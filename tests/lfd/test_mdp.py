@@ -48,8 +48,16 @@ def test_discretised_demo_has_no_skips_repeats_or_loops(n, conn):
 def test_discretise_fills_gaps_and_cuts_loops():
     mdp = GridMDP(Grid(Workspace((0, 0, 0), (10, 10, 10)), (10, 10, 10)), 26)
     # a jump of 4 cells, a return to an earlier cell (loop), and a staircase corner
-    pts = np.array([[0.5, 0.5, 0.5], [4.5, 0.5, 0.5], [3.5, 0.5, 0.5], [4.5, 0.5, 0.5],
-                    [4.5, 1.5, 0.5], [5.5, 1.5, 0.5]])
+    pts = np.array(
+        [
+            [0.5, 0.5, 0.5],
+            [4.5, 0.5, 0.5],
+            [3.5, 0.5, 0.5],
+            [4.5, 0.5, 0.5],
+            [4.5, 1.5, 0.5],
+            [5.5, 1.5, 0.5],
+        ]
+    )
     cells = mdp.grid.unravel(discretise(mdp, pts)).tolist()
     # thinning goes left to right: (4,0,0) is dropped since (3,0,0) and (4,1,0) touch
     assert cells == [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 1, 0], [5, 1, 0]]

@@ -3,10 +3,18 @@ success rate from a start box, and the convergence episode."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosurg.errors import DataError
 from cosurg.lfd.mdp import GridMDP, greedy_reaches
+
+if TYPE_CHECKING:
+    from cosurg.lfd.irl import IRLResult
 
 # Half-size of the start box of Sec. V-A: x, y over 10 mm and z over 17.5 mm [mm].
 PAPER_START_BOX_HALF_MM = (5.0, 5.0, 8.75)
@@ -61,24 +69,105 @@ def convergence_episode(returns: ArrayLike, rel_tol: float = 0.05) -> int:
     return int(outside[-1] + 2) if outside.size else 1
 
 
-def summarise(
+@dataclass(frozen=True)
+class IRLSummary:
+    """The evaluation of Sec. V-A of one IRL run.
+
+    Attributes:
+        algo: ``deep`` or ``linear``.
+        estimator: ``exact`` or ``sampled``.
+        success_rate: fraction of the seeded starts in the paper's start box from
+            which the greedy policy reaches the target.
+        reached_target: whether the greedy path from the demonstration's start does.
+        demo_match: fraction of the demonstration's cells that greedy path visits.
+        paper_return: eq. (12) return of that path.
+        convergence_episode: see :func:`convergence_episode`.
+        wall_s: wall time of the run [s].
+        updates: rows of the history (iterations or episodes).
+        demo_cells: cells of the discretised demonstration.
+    """
+
+    algo: str
+    estimator: str
+    success_rate: float
+    reached_target: bool
+    demo_match: float
+    paper_return: int
+    convergence_episode: int
+    wall_s: float
+    updates: int
+    demo_cells: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON entry of ``summary.json`` (keyed by algo there, so no ``algo`` key)."""
+        return {
+            "success_rate": self.success_rate,
+            "reached_target": self.reached_target,
+            "demo_match": self.demo_match,
+            "return": self.paper_return,
+            "convergence_episode": self.convergence_episode,
+            "estimator": self.estimator,
+            "wall_s": self.wall_s,
+            "updates": self.updates,
+            "demo_cells": self.demo_cells,
+        }
+
+    @classmethod
+    def from_dict(cls, algo: str, d: Mapping[str, Any]) -> IRLSummary:
+        """Inverse of :meth:`to_dict`.
+
+        Raises:
+            DataError: a key is missing.
+        """
+        try:
+            return cls(
+                algo=algo,
+                estimator=str(d["estimator"]),
+                success_rate=float(d["success_rate"]),
+                reached_target=bool(d["reached_target"]),
+                demo_match=float(d["demo_match"]),
+                paper_return=int(d["return"]),
+                convergence_episode=int(d["convergence_episode"]),
+                wall_s=float(d["wall_s"]),
+                updates=int(d["updates"]),
+                demo_cells=int(d["demo_cells"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(f"IRL summary of {algo!r}: bad or missing {exc}") from None
+
+
+def evaluate_policy(
     mdp: GridMDP,
-    q: NDArray[np.floating],
-    path: NDArray[np.int64],
+    result: IRLResult,
     demo_states: NDArray[np.int64],
     start_mm: ArrayLike,
-    returns: ArrayLike,
     n_starts: int = 200,
     max_steps: int = 200,
     seed: int = 0,
-) -> dict[str, float | int | bool]:
-    """The evaluation of Sec. V-A for one learned Q-table, as a JSON-ready dict."""
+) -> IRLSummary:
+    """The evaluation of Sec. V-A of one IRL run.
+
+    Args:
+        mdp: the grid MDP the run used.
+        result: the run (its Q-table, greedy path and history are evaluated).
+        demo_states: (T,) the demonstration's cell path; the last is the target.
+        start_mm: (3,) centre of the start box of the success rate [mm].
+        n_starts: seeded starts of the success rate.
+        max_steps: step limit of the greedy rollouts [moves].
+        seed: seeds the start states.
+    """
     target = int(demo_states[-1])
     starts = start_states(mdp, start_mm, n_starts, seed=seed)
-    return {
-        "success_rate": success_rate(mdp, q, starts, target, max_steps),
-        "reached_target": bool(path[-1] == target),
-        "demo_match": demo_match(path, demo_states),
-        "return": paper_return(path, demo_states),
-        "convergence_episode": convergence_episode(returns),
-    }
+    path = result.path
+    return IRLSummary(
+        algo=result.algo,
+        estimator=result.estimator,
+        success_rate=success_rate(mdp, result.q, starts, target, max_steps),
+        reached_target=bool(path[-1] == target),
+        demo_match=demo_match(path, demo_states),
+        paper_return=paper_return(path, demo_states),
+        convergence_episode=convergence_episode(result.history.returns),
+        wall_s=float(result.wall_s),
+        updates=len(result.history),
+        demo_cells=len(demo_states),
+    )

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from cosurg.errors import ConfigError
 from cosurg.lfd import reward_net
 from cosurg.lfd.evaluate import demo_match, paper_return
+from cosurg.lfd.history import IRLHistory
 from cosurg.lfd.mdp import GridMDP, greedy_rollout
 from cosurg.lfd.qlearning import QLearner, QLearningConfig
 from cosurg.lfd.soft_vi import (
@@ -100,8 +101,8 @@ class IRLResult:
         reward: (S,) learned reward g in [-1, 1] (reshape to ``grid.shape`` for 22^3).
         mdp_reward: (S,) the reward the MDP used, ``beta * g - c``.
         q: (S, A) Q-table; the greedy policy is ``q.argmax(1)``.
-        history: (n, 6) columns ``episode``, ``return`` (eq. 12), ``grad_norm``,
-            ``elapsed_s``, ``demo_match`` and ``reached`` (0/1) of the greedy path.
+        history: one row per update: eq. (12) return, gradient norm, time, demo
+            match and whether the greedy path reaches the target.
         path: greedy cell path from the demonstration's start.
     """
 
@@ -110,7 +111,7 @@ class IRLResult:
     reward: NDArray[np.float32]
     mdp_reward: NDArray[np.float32]
     q: NDArray[np.floating]
-    history: NDArray[np.float64]
+    history: IRLHistory
     path: NDArray[np.int64]
     reached_target: bool
     wall_s: float
@@ -261,7 +262,7 @@ class _MaxEntBase:
             reward=model.values().copy(),
             mdp_reward=mdp_reward(),
             q=q,
-            history=np.asarray(rows, dtype=np.float64),
+            history=IRLHistory.from_array(np.asarray(rows, dtype=np.float64).reshape(-1, 6)),
             path=path,
             reached_target=reached,
             wall_s=time.perf_counter() - t0,

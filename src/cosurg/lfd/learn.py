@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.lfd.evaluate import summarise
+from cosurg.lfd.evaluate import IRLSummary, evaluate_policy
 from cosurg.lfd.irl import IRLConfig, IRLResult, Progress, make_irl
 from cosurg.lfd.mdp import GridMDP, discretise
 from cosurg.lfd.policy import LearnedPolicy
@@ -23,13 +22,13 @@ class Learned:
         policy: the same, as the object ``cosurg plan`` and the planner read.
         demo_states: (T,) the demonstration's cell path.
         summary: the evaluation of Sec. V-A (success rate, demo match, convergence
-            episode, ...), plus ``estimator``, ``wall_s``, ``updates`` and ``demo_cells``.
+            episode, ...).
     """
 
     result: IRLResult
     policy: LearnedPolicy
     demo_states: NDArray[np.int64]
-    summary: dict[str, Any]
+    summary: IRLSummary
 
 
 def learn(
@@ -66,20 +65,5 @@ def learn(
         algo,
         cfg.estimator,
     )
-    summary: dict[str, Any] = summarise(
-        mdp,
-        res.q,
-        res.path,
-        states,
-        p[0],
-        res.history[:, 1],
-        max_steps=cfg.rollout_steps,
-        seed=seed,
-    )
-    summary.update(
-        estimator=cfg.estimator,
-        wall_s=float(res.wall_s),
-        updates=len(res.history),
-        demo_cells=len(states),
-    )
+    summary = evaluate_policy(mdp, res, states, p[0], max_steps=cfg.rollout_steps, seed=seed)
     return Learned(res, policy, states, summary)

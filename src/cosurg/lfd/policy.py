@@ -15,11 +15,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosurg.errors import DataError
+from cosurg.lfd.history import IRLHistory
 from cosurg.lfd.mdp import GridMDP
 from cosurg.workspace import Grid, Workspace
 
 FORMAT = "cosurg.policy/1"
-HISTORY_HEADER = "episode,return,grad_norm,elapsed_s,demo_match,reached"
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,20 +38,14 @@ class LearnedPolicy:
     def mdp(self) -> GridMDP:
         return GridMDP(self.grid, self.connectivity)
 
-    def save(self, directory: str | Path, history: NDArray[np.float64] | None = None) -> Path:
+    def save(self, directory: str | Path, history: IRLHistory | None = None) -> Path:
+        """Write the policy directory (and ``history.csv`` if given); returns it."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         np.save(d / "reward.npy", np.asarray(self.reward).reshape(self.grid.shape))
         np.save(d / "q.npy", np.asarray(self.q))
         if history is not None:
-            np.savetxt(
-                d / "history.csv",
-                history,
-                delimiter=",",
-                header=HISTORY_HEADER,
-                comments="",
-                fmt=["%d", "%d", "%.6g", "%.6f", "%.4f", "%d"],
-            )
+            history.to_csv(d / "history.csv")
         meta = {
             "format": FORMAT,
             "algo": self.algo,

@@ -26,7 +26,6 @@ import io
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -515,23 +514,22 @@ def _array(d: Mapping[str, Any], key: str, shape: tuple[int | None, ...], where:
 
 
 def _fig_learning_curves(irl: Mapping[Any, Any]) -> list[tuple[str, str]]:
-    from cosurg.lfd.figures import plot_learning_curves
+    from cosurg.lfd import IRLHistory, plot_learning_curves
 
     out = []
-    with tempfile.TemporaryDirectory(prefix="cosurg-report-") as tmp:
-        for p in _sorted_keys(irl):
-            hist = (irl[p] or {}).get("histories") or {}
-            curves = {
-                alg: _array(hist, alg, (None, 4), f"irl[{p}]['histories']")
-                for alg in ("deep", "linear")
-                if alg in hist
-            }
-            if not curves:
-                continue
-            png = plot_learning_curves(
-                curves, Path(tmp) / f"lc_{p}.png", title=f"path {p}, sampled estimator"
-            )
-            out.append((f"path {p}", _uri(png.read_bytes())))
+    for p in _sorted_keys(irl):
+        hist = (irl[p] or {}).get("histories") or {}
+        curves = {}
+        for alg in ("deep", "linear"):
+            if alg in hist:
+                h = _array(hist, alg, (None, 4), f"irl[{p}]['histories']")
+                n = len(h)  # this contract's columns: episode, return, grad_norm, elapsed_s
+                curves[alg] = IRLHistory(h[:, 0].astype(np.int64), h[:, 1], h[:, 2], h[:, 3],
+                                         np.full(n, np.nan), np.zeros(n, np.bool_))  # fmt: skip
+        if not curves:
+            continue
+        fig = plot_learning_curves(curves, title=f"path {p}, sampled estimator")
+        out.append((f"path {p}", _png(fig, dpi=120)))
     return out
 
 

@@ -21,16 +21,16 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cosurg.control.prediction import ConstantVelocityPredictor, LMSPredictor, Predictor
+from cosurg.control.prediction import ConstantVelocityPredictor, LMSConfig, LMSPredictor, Predictor
 from cosurg.demos import load_bundled
 
 M = 10
 PAPER_OFFSET = np.array([255.0, -15.0, 370.0])
 PREDICTORS: dict[str, Callable[[], Predictor]] = {
     "increment NLMS (default)": LMSPredictor,
-    "NLMS, absolute": lambda: LMSPredictor(variant="nlms"),
-    "plain LMS, mu=1e-7": lambda: LMSPredictor(variant="plain", mu=1e-7),
-    "plain LMS, mu=5e-5": lambda: LMSPredictor(variant="plain", mu=5e-5),
+    "NLMS, absolute": lambda: LMSPredictor(LMSConfig(variant="nlms")),
+    "plain LMS, mu=1e-7": lambda: LMSPredictor(LMSConfig(variant="plain", mu=1e-7)),
+    "plain LMS, mu=5e-5": lambda: LMSPredictor(LMSConfig(variant="plain", mu=5e-5)),
     "constant velocity": ConstantVelocityPredictor,
 }
 

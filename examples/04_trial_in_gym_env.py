@@ -11,7 +11,7 @@ import numpy as np
 
 import cosurg  # noqa: F401  (registers the environment)
 
-env = gym.make("cosurg/TrajectoryFollow-v0", trial=1, disturbance=True, mode="auto")
+env = gym.make("cosurg/TrajectoryFollow-v0", path=1, disturbance=True, mode="auto")
 obs, info = env.reset(seed=0)
 reference = env.unwrapped.task.reference_path.points  # (M, 3) mm
 hand = obs["tool_mm"].copy()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cosurg.control import _kernels as K
-from cosurg.control.prediction import LMSPredictor
+from cosurg.control.prediction import LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedController
 from cosurg.planning.potential_field import PotentialField
 
@@ -128,7 +128,7 @@ def test_lms_kernels_are_bit_identical_to_python_floats(variant: str) -> None:
     P = np.cumsum(rng.normal(scale=0.3, size=(400, 3)), axis=0) + [255.0, -15.0, 370.0]
     P[100, 0], P[101] = np.nan, np.inf
     P[200:] += [10.0, 0.0, 0.0]
-    ours = LMSPredictor(taps=5, variant=variant)  # type: ignore[arg-type]
+    ours = LMSPredictor(LMSConfig(taps=5, variant=variant))  # type: ignore[arg-type]
     ref = PythonLMS(5, ours.mu, ours.eps, variant)
     for p in [[np.nan, 0.0, 0.0], *P.tolist()]:
         ours.update(p)

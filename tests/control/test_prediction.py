@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from cosurg.control.prediction import ConstantVelocityPredictor, LMSPredictor
+from cosurg.control.prediction import ConstantVelocityPredictor, LMSConfig, LMSPredictor
 from cosurg.errors import ConfigError, CosurgError
 
 PAPER_OFFSET = np.array([255.0, -15.0, 370.0])  # the paper's start box, Sec. V-A [mm]
@@ -50,7 +50,7 @@ def test_two_taps_converge_to_the_ar2_solution_of_a_sinusoid(variant: str, mu: f
     # A pure sinusoid obeys u(t+1) = 2 cos(w) u(t) - u(t-1), and so do its increments.
     omega = 2 * math.pi / 25
     P = _sinusoid(6000, omega)
-    pred = LMSPredictor(taps=2, mu=mu, variant=variant)  # type: ignore[arg-type]
+    pred = LMSPredictor(LMSConfig(taps=2, mu=mu, variant=variant))  # type: ignore[arg-type]
     one_step = []
     for t in range(len(P) - 1):
         pred.update(P[t])
@@ -117,7 +117,7 @@ def _reference(P: np.ndarray, taps: int, mu: float, eps: float, variant: str, m:
 )
 def test_k_step_predictions_match_a_step_by_step_reference(variant: str, mu: float) -> None:
     P = _min_jerk_with_tremor(seed=3, n_segments=2)[:300]
-    pred = LMSPredictor(taps=5, mu=mu, variant=variant, eps=1e-4)  # type: ignore[arg-type]
+    pred = LMSPredictor(LMSConfig(taps=5, mu=mu, variant=variant, eps=1e-4))  # type: ignore[arg-type]
     for p in P:
         pred.update(p)
     w_ref, pred_ref = _reference(P, 5, mu, 1e-4, variant, m=12)
@@ -128,11 +128,11 @@ def test_k_step_predictions_match_a_step_by_step_reference(variant: str, mu: flo
 def test_plain_lms_diverges_at_paper_size() -> None:
     # mu * ||x||^2 ~ 5e-5 * 4 * 380^2 >> 1: each update overshoots.
     P = _min_jerk_with_tremor(seed=4, n_segments=1)[:40]
-    pred = LMSPredictor(taps=4, mu=5e-5, variant="plain")
+    pred = LMSPredictor(LMSConfig(taps=4, mu=5e-5, variant="plain"))
     for p in P:
         pred.update(p)
     assert np.abs(pred.weights).max() > 1e10
-    stable = LMSPredictor(taps=4, variant="increment_nlms")
+    stable = LMSPredictor(LMSConfig(taps=4, variant="increment_nlms"))
     for p in P:
         stable.update(p)
     assert np.abs(stable.weights).max() < 10
@@ -234,10 +234,10 @@ def test_tick_methods_allocate_no_arrays() -> None:
 
 def test_bad_arguments_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="variant"):
-        LMSPredictor(variant="rls")  # type: ignore[arg-type]
+        LMSPredictor(LMSConfig(variant="rls"))  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="mu"):
-        LMSPredictor(mu=2.5)
+        LMSPredictor(LMSConfig(mu=2.5))
     with pytest.raises(ConfigError, match="mu"):
-        LMSPredictor(mu=-1e-3, variant="plain")
+        LMSPredictor(LMSConfig(mu=-1e-3, variant="plain"))
     with pytest.raises(ConfigError, match="taps"):
-        LMSPredictor(taps=0)
+        LMSPredictor(LMSConfig(taps=0))

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from cosurg.control.arbitration import ArbitrationConfig
 from cosurg.control.fuzzy import delta_alpha, rule_set_for_distance
-from cosurg.control.prediction import ConstantVelocityPredictor, LMSPredictor
+from cosurg.control.prediction import ConstantVelocityPredictor, LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedControlConfig, SharedController, blend
 from cosurg.errors import ConfigError
 from cosurg.planning.potential_field import PotentialField
@@ -91,7 +91,7 @@ def test_hand_jump_is_rate_limited_and_carried_over(alpha: float) -> None:
     pf = straight_field()
     mode = "none" if alpha == 0.0 else "simple"
     arb = ArbitrationConfig(mode=mode, alpha=alpha)
-    cfg = SharedControlConfig(arbitration=arb, max_step_mm=1.0)
+    cfg = SharedControlConfig(arbitration=arb, max_speed_mm_s=100.0)  # 1 mm per 10 ms
     sc = SharedController(pf, cfg)
     start = pf.path.points[0]
     sc.reset(start, start)
@@ -120,7 +120,7 @@ def test_hand_jump_is_rate_limited_and_carried_over(alpha: float) -> None:
 def test_tool_stays_in_the_workspace(field: PotentialField) -> None:
     ws = Workspace(lo=(20.0, 20.0, 0.0), hi=(80.0, 80.0, 70.0))
     sc = SharedController(
-        field, SharedControlConfig(arbitration=ArbitrationConfig(mode="none"), workspace=ws)
+        field, SharedControlConfig(arbitration=ArbitrationConfig(mode="none")), workspace=ws
     )
     p = field.path.points[0]
     sc.reset(p, p)
@@ -161,9 +161,9 @@ def test_tick_matches_step_by_step_reference(
 ) -> None:
     # LMSPredictor runs inside the tick kernel; other predictors are called from Python.
     m = 10
-    cfg = SharedControlConfig(arbitration=ArbitrationConfig(mode=mode), max_step_mm=5.0)
+    cfg = SharedControlConfig(arbitration=ArbitrationConfig(mode=mode), max_speed_mm_s=500.0)
     sc = SharedController(field, cfg, predictor())  # a rate limit that never acts here
-    ws = sc.config.workspace
+    ws = sc.workspace
     hands = hand_trace(field.path.points, 120, seed=3)
     hands[60:] += [0.0, 2.0, 0.0]  # a deviation, so that all rule sets appear
     sc.reset(field.path.points[0] + [0.0, 0.3, 0.0], hands[0])
@@ -246,7 +246,7 @@ def test_determinism(field: PotentialField) -> None:
 
 
 def check_outputs(sc: SharedController) -> None:
-    ws = sc.config.workspace
+    ws = sc.workspace
     assert 0.0 <= sc.alpha <= 1.0
     assert np.all(np.isfinite(sc.tool_position))
     assert np.all(ws.contains(sc.tool_position)) and np.all(ws.contains(sc.predicted_positions))
@@ -281,7 +281,7 @@ special = st.one_of(
 def test_outputs_finite_for_any_input(field: PotentialField, mode, predictor, hands) -> None:
     pred = {
         "lms": LMSPredictor(),
-        "plain": LMSPredictor(variant="plain"),
+        "plain": LMSPredictor(LMSConfig(variant="plain")),
         "cv": ConstantVelocityPredictor(),
     }[predictor]
     cfg = SharedControlConfig(arbitration=ArbitrationConfig(mode=mode))
@@ -322,7 +322,7 @@ def test_tick_allocates_nothing() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"horizon": 0}, {"horizon": 2.5}, {"max_step_mm": 0.0}, {"max_step_mm": math.inf}]
+    "kwargs", [{"horizon": 0}, {"horizon": 2.5}, {"max_speed_mm_s": 0.0}, {"max_speed_mm_s": math.inf}]
 )
 def test_bad_configuration_raises(kwargs: dict) -> None:
     with pytest.raises(ConfigError):

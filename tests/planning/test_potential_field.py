@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cosurg.errors import ConfigError
-from cosurg.planning.potential_field import PotentialField
+from cosurg.errors import ConfigError, DataError
+from cosurg.planning.potential_field import FieldConfig, PotentialField
 
 
 def helix(spacing_mm: float = 0.25) -> np.ndarray:
@@ -44,7 +44,7 @@ def force_by_hand(pts, target, p, k1, k2, ka, eps) -> np.ndarray:
 
 def test_force_matches_hand_computation() -> None:
     pts = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 0], [2, 1, 0], [3, 1, 1]], float)
-    pf = PotentialField(pts, k_att1=0.3, k_att2=0.7, k_acc=2.0, eps_mm=1e-3)
+    pf = PotentialField(pts, config=FieldConfig(k_att1=0.3, k_att2=0.7, k_acc=2.0, eps_mm=1e-3))
     for p in ([0.5, 0.4, -0.2], [1.0, 0.1, 0.0], [2.9, 1.2, 1.3], [4.0, 2.0, 2.0]):
         expected = force_by_hand(pts, pts[-1], np.array(p), 0.3, 0.7, 2.0, 1e-3)
         np.testing.assert_allclose(pf.force(p), expected, rtol=1e-12)
@@ -53,7 +53,7 @@ def test_force_matches_hand_computation() -> None:
 def test_default_target_is_last_point_and_custom_target() -> None:
     pts = helix(1.0)
     np.testing.assert_array_equal(PotentialField(pts).target, pts[-1])
-    pf = PotentialField(pts, target=[50.0, 50.0, 60.0], k_att1=0.2)
+    pf = PotentialField(pts, target=[50.0, 50.0, 60.0], config=FieldConfig(k_att1=0.2))
     p = np.array([10.0, 10.0, 10.0])
     expected = force_by_hand(pts, pf.target, p, 0.2, 1.0, pf.k_acc, pf.eps_mm)
     np.testing.assert_allclose(pf.force(p), expected, rtol=1e-10)
@@ -143,13 +143,17 @@ def test_force_is_finite_everywhere(x: float, y: float, z: float) -> None:
         {"k_acc": math.nan},
         {"step_length_mm": 0.0},
         {"eps_mm": -1.0},
-        {"target": [1.0, 2.0]},
-        {"target": [0.0, np.nan, 0.0]},
     ],
 )
 def test_bad_configuration_raises(kwargs: dict) -> None:
-    with pytest.raises(ConfigError):
-        PotentialField(helix(2.0), **kwargs)
+    with pytest.raises(ConfigError, match=next(iter(kwargs))):
+        FieldConfig(**kwargs)
+
+
+@pytest.mark.parametrize("target", [[1.0, 2.0], [0.0, np.nan, 0.0]])
+def test_bad_target_raises(target: list) -> None:
+    with pytest.raises(DataError, match="potential field target"):
+        PotentialField(helix(2.0), target=target)
 
 
 def follow(pf: PotentialField, p: np.ndarray, max_steps: int) -> np.ndarray:

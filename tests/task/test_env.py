@@ -52,7 +52,7 @@ def test_registered_make():
     register()
     register()  # idempotent
     assert ENV_ID in gymnasium.registry
-    env = gymnasium.make(ENV_ID, trial=1, disturbance=True, mode="auto", backend="kinematic",
+    env = gymnasium.make(ENV_ID, path=1, disturbance=True, mode="auto", backend="kinematic",
                          reference_mm=REFERENCE, planned_mm=PLANNED)
     obs, info = env.reset(seed=0)
     assert set(obs) == {"tool_mm", "nearest_mm", "target_mm"}
@@ -162,11 +162,21 @@ def test_import_is_light():
 
 
 @pytest.mark.slow
-def test_bundled_trial_learns_its_path():
-    env = gymnasium.make(ENV_ID, trial=1, disturbance=True, mode="auto")
+def test_bundled_path_learns_its_path():
+    env = gymnasium.make(ENV_ID, path=1, disturbance=True, mode="auto")
     obs, _ = env.reset(seed=1)
     task = env.unwrapped.task
     np.testing.assert_allclose(task.planned_mm[0], task.reference_mm[0], atol=1e-9)
     np.testing.assert_allclose(task.planned_mm[-1], task.reference_mm[-1], atol=1e-9)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
+
+
+def test_trial_keyword_is_deprecated_for_path():
+    with pytest.warns(DeprecationWarning, match="path="):
+        env = gymnasium.make(ENV_ID, trial=2, disturbance=False, mode="none").unwrapped
+    try:
+        np.testing.assert_array_equal(env.task.reference_mm, gymnasium.make(
+            ENV_ID, path=2, disturbance=False, mode="none").unwrapped.task.reference_mm)
+    finally:
+        env.close()

@@ -14,6 +14,7 @@ from cosurg.planning import smooth_path
 from cosurg.robot import make_robot
 from cosurg.task.trajectory_follow import (
     TaskConfig,
+    TrajectoryFollowTask,
     TrialRecord,
     TrialSpec,
     disturbance_vector,
@@ -89,7 +90,7 @@ def test_every_mode_reaches_the_target(mode, disturbance):
 
 def test_record_shapes_and_dtypes():
     rec = run_trial(_spec("auto", True), ConstantSpeedOperator(), CONFIG)
-    n, m = rec.n_ticks, CONFIG.horizon
+    n, m = rec.n_ticks, CONFIG.shared.horizon
     shapes = {"t": (n,), "hand": (n, 3), "predicted": (n, m, 3), "u_a": (n, 3), "alpha": (n,),
               "rule": (n,), "commanded": (n, 3), "measured": (n, 3), "q": (n, 6),
               "ik_clamped": (n,), "disturbance_vector_mm": (3,)}
@@ -148,7 +149,7 @@ def _disturbance_tick(config: TaskConfig) -> int:
 
 def test_disturbance_passes_through_blend_exactly():
     """Without the rate limit, the step reaches the command as (1 - alpha) d in one tick."""
-    cfg = dataclasses.replace(CONFIG, max_speed_mm_s=1e6)
+    cfg = dataclasses.replace(CONFIG, shared=dataclasses.replace(CONFIG.shared, max_speed_mm_s=1e6))
     op = ConstantSpeedOperator(gain=0.0)
     calm = run_trial(_spec("simple", False), op, cfg)
     hit = run_trial(_spec("simple", True), op, cfg)
@@ -255,3 +256,49 @@ def test_mujoco_backend_trial():
     # The physical servo lags the command by a little; both backends finish alike.
     assert np.abs(rec.measured - rec.commanded).max() < 0.5
     assert abs(rec.completion_time_s - kin.completion_time_s) < 0.5
+
+
+def test_nested_config_has_one_path_per_setting():
+    from cosurg.control import ArbitrationConfig, SharedControlConfig
+    from cosurg.planning import FieldConfig
+
+    cfg = TaskConfig(
+        shared=SharedControlConfig(arbitration=ArbitrationConfig(alpha=0.3), horizon=5),
+        field=FieldConfig(k_att1=2e-3),
+    )
+    task = TrajectoryFollowTask(REFERENCE, PLANNED, "simple", False, cfg)
+    try:
+        assert task.controller.field.k_att1 == 2e-3
+        assert task.controller.alpha == 0.3
+        assert task.controller.predicted_positions.shape == (5, 3)
+        # the trial's mode replaces the configured one
+        assert cfg.shared_control("none").arbitration.mode == "none"
+    finally:
+        task.close()
+    with pytest.raises(ConfigError, match="task field: expected a FieldConfig"):
+        TaskConfig(field={"k_att1": 1.0})  # type: ignore[arg-type]
+
+
+def test_held_ticks_hold_the_tool_and_drop_the_carry():
+    """A held tick sends the current command again, whatever the hand does."""
+    task = TrajectoryFollowTask(REFERENCE, PLANNED, "auto", False, CONFIG)
+    try:
+        task.reset(0, REFERENCE[0])
+        for k in range(20):
+            task.tick(REFERENCE[0] + [0.5 * k, 0.0, 0.0])
+        # A 20 mm hand jump queues 19 mm in the rate limit's carry ...
+        task.tick(REFERENCE[0] + [30.0, 0.0, 0.0])
+        before = np.array(task.tool_mm)
+        for _ in range(10):  # ... the hold drops it, and ignores the wild hand
+            task.tick(np.array([np.nan, 1e9, -1e9]), hold=True)
+        np.testing.assert_allclose(task.tool_mm, before, atol=1e-9)
+        rec = task.record()
+        assert rec.held.tolist() == [False] * 21 + [True] * 10
+        np.testing.assert_allclose(rec.commanded[-10:], np.repeat(rec.commanded[20:21], 10, 0))
+        assert np.all(rec.u_a[-10:] == 0.0)
+        # Motion resumes from the last hand before the hold: the tool moves by one
+        # period's hand motion, not by the queued jump.
+        task.tick(REFERENCE[0] + [30.1, 0.0, 0.0])
+        assert np.linalg.norm(task.tool_mm - before) < 0.5
+    finally:
+        task.close()

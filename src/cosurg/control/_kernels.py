@@ -16,7 +16,7 @@ Numerics, against the NumPy reference forms:
   distances, found on their bit patterns (positive floats order like integers),
   as ``argmin`` does.
 * Closest point (:func:`closest`): every segment scanned in the direct form, then
-  the exact foot point on the first nearest one, as ``Path.closest``.
+  the exact foot point on the first nearest one, as ``Polyline.closest``.
 * LMS (:func:`lms_update`, :func:`lms_predict`): the loops of
   :class:`~cosurg.control.prediction.LMSPredictor` in the same operation order,
   without fastmath: bit-for-bit the former pure-Python arithmetic.
@@ -25,8 +25,8 @@ Array layouts. ``geo`` is one (12, N) float64 array per controller: rows 0-2 the
 path points x, y, z; rows 3-5 the eq. (8) direction at each point (zero from the
 last point's repeats on); rows 6-8 the segments ``p_{j+1} - p_j`` (last column
 zero); row 9 ``1 / |d_j|^2`` (0 for zero-length segments); row 10 the arc length
-at each point; row 11 scratch. ``par`` holds the scalars, indexed by the ``P_*``
-constants below.
+at each point; row 11 scratch. ``par`` holds the scalars: a one-element record array
+of :data:`PARAMS_DTYPE` with named fields (see :func:`make_params`).
 """
 
 from __future__ import annotations
@@ -46,13 +46,34 @@ FAR_MM = 1e9  # as cosurg.planning.potential_field.FAR_MM
 G_ROWS = 12
 G_X, G_DIR, G_SEG, G_INV_DD, G_S, G_BUF = 0, 3, 6, 9, 10, 11
 
-# Entries of ``par``.
-P_K1, P_K2, P_KACC, P_STEP, P_EPS2, P_TAIL = 0, 1, 2, 3, 4, 5
-P_TAR = 6  # 6, 7, 8
-P_LO, P_HI = 9, 12  # 9-11, 12-14
-P_LOOKAHEAD = 15
-P_MU, P_LMS_EPS, P_NORMALISED, P_INCREMENTS, P_USE_LMS = 16, 17, 18, 19, 20
-P_SIZE = 21
+PARAMS_DTYPE = np.dtype(
+    [
+        ("k_att1", np.float64),  # eq. (7) target gain [1/mm]
+        ("k_att2", np.float64),  # eq. (7) path gain times the point spacing
+        ("k_acc", np.float64),  # eq. (8) gain [mm]
+        ("step_mm", np.float64),  # autonomy step per period [mm]
+        ("eps2_mm2", np.float64),  # softening length squared [mm^2]
+        ("tail", np.int64),  # first index of the last point's repeats
+        ("target", np.float64, (3,)),  # [mm]
+        ("lo", np.float64, (3,)),  # workspace corners [mm]
+        ("hi", np.float64, (3,)),
+        ("lookahead_mm", np.float64),  # m * step_mm: the planned vector's reach [mm]
+        ("mu", np.float64),  # LMS step size
+        ("lms_eps", np.float64),  # LMS regularisation [mm^2]
+        ("normalised", np.bool_),  # LMS variant flags
+        ("increments", np.bool_),
+        ("use_lms", np.bool_),  # run the LMS predictor inside the kernel
+    ]
+)
+"""The kernel's scalar parameters, by name (one record)."""
+
+
+def make_params(**values: object) -> NDArray[np.void]:
+    """A one-element record array of :data:`PARAMS_DTYPE`; unnamed fields are zero."""
+    par = np.zeros(1, dtype=PARAMS_DTYPE)
+    for name, v in values.items():
+        par[0][name] = v
+    return par
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 # The O(N) loops: reassociation lets them vectorise; no contraction, no approximations.
@@ -141,27 +162,29 @@ def _first_min(values: FloatArray) -> int:
 
 @_jit
 def field_step(
-    px: float, py: float, pz: float, geo: FloatArray, par: FloatArray
+    px: float, py: float, pz: float, geo: FloatArray, par: NDArray[np.void]
 ) -> tuple[float, float, float]:
     """One potential-field step (eq. 6-8) from a finite p within +-FAR_MM [mm].
 
     As ``PotentialField.step``: ``step_length_mm`` along F, the target if it is at
     most one step away, p itself if F is zero (or, with absurd gains, not finite).
     """
-    tx, ty, tz = par[P_TAR] - px, par[P_TAR + 1] - py, par[P_TAR + 2] - pz
-    h = par[P_STEP]
+    p = par[0]
+    tar = p.target
+    tx, ty, tz = tar[0] - px, tar[1] - py, tar[2] - pz
+    h = p.step_mm
     dt2 = tx * tx + ty * ty + tz * tz
     if dt2 <= h * h:
-        return par[P_TAR], par[P_TAR + 1], par[P_TAR + 2]
-    sx, sy, sz = _path_sum(px, py, pz, geo, par[P_EPS2])
+        return tar[0], tar[1], tar[2]
+    sx, sy, sz = _path_sum(px, py, pz, geo, p.eps2_mm2)
     n = _first_min(geo[G_BUF])
-    acc = par[P_KACC] / geo[G_BUF, n]  # eq. (8)
-    if n < int(par[P_TAIL]):
+    acc = p.k_acc / geo[G_BUF, n]  # eq. (8)
+    if n < p.tail:
         dx, dy, dz = geo[G_DIR, n], geo[G_DIR + 1, n], geo[G_DIR + 2, n]
     else:  # nearest is the last point: towards the target (more than a step away here)
         dt = math.sqrt(dt2)
         dx, dy, dz = tx / dt, ty / dt, tz / dt
-    k1, k2 = par[P_K1], par[P_K2]
+    k1, k2 = p.k_att1, p.k_att2
     fx = k1 * tx + k2 * sx + acc * dx  # eq. (6)-(8)
     fy = k1 * ty + k2 * sy + acc * dy
     fz = k1 * tz + k2 * sz + acc * dz
@@ -179,7 +202,7 @@ def field_step(
 def closest(
     px: float, py: float, pz: float, geo: FloatArray
 ) -> tuple[float, float, float, float, int, float]:
-    """Closest point of the polyline to a finite p, as ``Path.closest``.
+    """Closest point of the polyline to a finite p, as ``Polyline.closest``.
 
     Returns:
         ``(distance_mm, cx, cy, cz, segment, s_mm)``.
@@ -199,7 +222,7 @@ def closest(
 
 @_jit
 def point_at(s_mm: float, geo: FloatArray) -> tuple[float, float, float]:
-    """Point at arc length ``s_mm``, clipped to the path, as ``Path.point_at`` [mm]."""
+    """Point at arc length ``s_mm``, clipped to the path, as ``Polyline.point_at`` [mm]."""
     s = geo[G_S]
     n = s.shape[0]
     if not s_mm > 0.0:
@@ -307,7 +330,7 @@ def lms_predict(
 @_jit
 def horizon(
     geo: FloatArray,
-    par: FloatArray,
+    par: NDArray[np.void],
     w: FloatArray,
     x: FloatArray,
     last: FloatArray,
@@ -326,7 +349,7 @@ def horizon(
 ) -> tuple[float, float, float, float, float, float, float]:
     """Steps 2-4 of ``SharedController.step`` (see cosurg.control.shared).
 
-    Feeds the LMS predictor the hand h (if ``par[P_USE_LMS]``; otherwise
+    Feeds the LMS predictor the hand h (if ``par[0].use_lms``; otherwise
     ``pred_hand`` already holds the prediction), runs Algorithm 2 from the tool at
     x0 into ``pred_tool`` (m, 3), and writes u_a(1) and the planned vector w into
     rows 1 and 4 of ``vec``.
@@ -335,8 +358,9 @@ def horizon(
         ``(e_deg, l_mm, d_mm, s_mm, u_ax, u_ay, u_az)``: the fuzzy inputs, the arc
         length of the tool's closest path point, and u_a(1) [deg, mm].
     """
-    if par[P_USE_LMS] != 0.0:
-        increments = par[P_INCREMENTS] != 0.0
+    p = par[0]
+    if p.use_lms:
+        increments = p.increments
         lms_update(
             w,
             x,
@@ -345,14 +369,15 @@ def horizon(
             hx,
             hy,
             hz,
-            par[P_MU],
-            par[P_LMS_EPS],
-            par[P_NORMALISED] != 0.0,
+            p.mu,
+            p.lms_eps,
+            p.normalised,
             increments,
         )
         lms_predict(w, x, last, win, increments, pred_hand)
-    lx, ly, lz = par[P_LO], par[P_LO + 1], par[P_LO + 2]
-    ux, uy, uz = par[P_HI], par[P_HI + 1], par[P_HI + 2]
+    lo, hi = p.lo, p.hi
+    lx, ly, lz = lo[0], lo[1], lo[2]
+    ux, uy, uz = hi[0], hi[1], hi[2]
     beta = 1.0 - alpha
     px, py, pz = x0, y0, z0
     qx, qy, qz = hx, hy, hz  # previous predicted hand position
@@ -378,7 +403,7 @@ def horizon(
         pred_tool[i, 0], pred_tool[i, 1], pred_tool[i, 2] = px, py, pz
     # fuzzy inputs
     d, _, _, _, _, s = closest(x0, y0, z0, geo)
-    cx, cy, cz = point_at(s + par[P_LOOKAHEAD], geo)
+    cx, cy, cz = point_at(s + p.lookahead_mm, geo)
     wx, wy, wz = cx - x0, cy - y0, cz - z0
     vec[4, 0], vec[4, 1], vec[4, 2] = wx, wy, wz
     vx, vy, vz = px - x0, py - y0, pz - z0

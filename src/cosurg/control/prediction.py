@@ -50,8 +50,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from types import ModuleType
-from typing import Literal, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,44 +91,86 @@ class Predictor(Protocol):
     def reset(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class LMSConfig:
+    """Settings of :class:`LMSPredictor`.
+
+    Attributes:
+        taps: L, filter taps per axis.
+        variant: ``"increment_nlms"`` (default), ``"nlms"`` or ``"plain"``.
+        mu: step size; ``DEFAULT_MU[variant]`` if None. Must lie in (0, 2) for the
+            normalised variants.
+        eps: regularisation of the normalised step [mm^2].
+    """
+
+    taps: int = 8
+    variant: Variant = "increment_nlms"
+    mu: float | None = None
+    eps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"lms variant: expected one of {VARIANTS}, got {self.variant!r}")
+        if not (isinstance(self.taps, int) and not isinstance(self.taps, bool) and self.taps >= 1):
+            raise ConfigError(f"lms taps: expected an integer >= 1, got {self.taps!r}")
+        mu = self.step_size
+        normalised = self.variant != "plain"
+        if not (math.isfinite(mu) and mu > 0.0 and (mu < 2.0 or not normalised)):
+            bound = "0 < mu < 2" if normalised else "mu > 0"
+            raise ConfigError(f"lms mu: expected {bound} for {self.variant!r}, got {mu}")
+        if not (isinstance(self.eps, int | float) and math.isfinite(self.eps) and self.eps > 0.0):
+            raise ConfigError(f"lms eps: expected a finite value > 0, got {self.eps!r}")
+
+    @property
+    def step_size(self) -> float:
+        """mu, or the variant's default when ``mu`` is None."""
+        return DEFAULT_MU[self.variant] if self.mu is None else float(self.mu)
+
+
+class LMSState(NamedTuple):
+    """The filter's state arrays, filled in place and never rebound (the tick kernel
+    runs on them).
+
+    Attributes:
+        w: (3, L) weights, w_1 (newest sample) first.
+        x: (3, L) regressor, newest first.
+        last: (3,) the last finite position [mm].
+        samples: (1,) int64, samples taken since the last reset.
+        window: (3, L) scratch of the prediction.
+    """
+
+    w: FloatArray
+    x: FloatArray
+    last: FloatArray
+    samples: NDArray[np.int64]
+    window: FloatArray
+
+
 class LMSPredictor:
     """Adaptive-filter predictor of the operator's position (Sec. III-A).
 
     Args:
-        taps: L, filter taps per axis.
-        mu: step size; ``DEFAULT_MU[variant]`` if omitted. Must lie in (0, 2) for the
-            normalised variants.
-        variant: ``"increment_nlms"`` (default), ``"nlms"`` or ``"plain"``.
-        eps: regularisation of the normalised step [mm^2].
+        config: taps, variant, step size and regularisation; ``LMSConfig()`` if omitted.
+
+    Attributes:
+        state: the filter's arrays (:class:`LMSState`), public so that the
+            controller's compiled tick can run the same filter on them.
     """
 
-    def __init__(
-        self,
-        taps: int = 8,
-        mu: float | None = None,
-        variant: Variant = "increment_nlms",
-        eps: float = 1e-4,
-    ) -> None:
-        if variant not in VARIANTS:
-            raise ConfigError(f"LMSPredictor variant: expected one of {VARIANTS}, got {variant!r}")
-        if not (isinstance(taps, int) and taps >= 1):
-            raise ConfigError(f"LMSPredictor taps: expected an integer >= 1, got {taps!r}")
-        mu = DEFAULT_MU[variant] if mu is None else float(mu)
-        normalised = variant != "plain"
-        if not (mu > 0.0 and (mu < 2.0 or not normalised)):
-            bound = "0 < mu < 2" if normalised else "mu > 0"
-            raise ConfigError(f"LMSPredictor mu: expected {bound} for {variant!r}, got {mu}")
-        if not eps > 0.0:
-            raise ConfigError(f"LMSPredictor eps: expected > 0, got {eps}")
-        self.taps, self.mu, self.variant, self.eps = taps, mu, variant, float(eps)
-        self._normalised = normalised
-        self._increments = variant == "increment_nlms"
-        # State, filled in place and never rebound: SharedController's kernel holds it.
-        self._w = np.empty((3, taps))
-        self._x = np.empty((3, taps))  # regressor, newest first
-        self._last = np.empty(3)
-        self._count = np.zeros(1, dtype=np.int64)  # samples taken
-        self._window = np.empty((3, taps))  # scratch for predict_into
+    def __init__(self, config: LMSConfig | None = None) -> None:
+        self.config = cfg = config if config is not None else LMSConfig()
+        taps = cfg.taps
+        self.taps, self.mu, self.variant, self.eps = taps, cfg.step_size, cfg.variant, cfg.eps
+        self._normalised = cfg.variant != "plain"
+        self._increments = cfg.variant == "increment_nlms"
+        self.state = LMSState(
+            w=np.empty((3, taps)),
+            x=np.empty((3, taps)),
+            last=np.empty(3),
+            samples=np.zeros(1, dtype=np.int64),
+            window=np.empty((3, taps)),
+        )
+        self._w, self._x, self._last, self._count, self._window = self.state
         kernels()  # import numba now, not in the first update
         self.reset()
 

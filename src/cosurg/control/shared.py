@@ -33,7 +33,7 @@ How we read the paper (Sec. III, eq. 9, Algorithm 2), period k, tool at x_k, han
    alpha_min, alpha_max) in ``"auto"`` (constant in ``"simple"``, 0 in ``"none"``).
 6. **Command** (eq. 9). u = alpha u_a(1) + (1 - alpha) u_h with the new alpha; u_a(1)
    is the autonomy step from the tool's current position x_k. Then the safety
-   limits: the rate limit keeps |displacement| <= ``max_step_mm`` and carries the
+   limits: the rate limit keeps |displacement| <= ``max_speed_mm_s * period_s`` and carries the
    remainder over to the next periods (no motion is lost, so a 10 mm hand jump moves
    the tool by about 10 (1 - alpha) mm over a few periods); the carry is capped at
    the workspace diagonal, which is the most it could ever move. Then x_{k+1} is
@@ -47,7 +47,7 @@ kernel (:func:`cosurg.control._kernels.horizon`: the LMS update and prediction, 
 m field steps in the direct form ``p_i - p`` with every guard of
 :class:`PotentialField`, the closest point and the fuzzy inputs) on arrays
 allocated at construction; it agrees with ``PotentialField.step``,
-``Path.closest`` and ``LMSPredictor`` to rounding. A predictor other than
+``Polyline.closest`` and ``LMSPredictor`` to rounding. A predictor other than
 :class:`LMSPredictor` is called from Python before the kernel. Steps 1, 5 and 6
 are on Python floats (faster than NumPy on 3 elements). numba is imported when the
 first controller is constructed, and the kernel is compiled (or loaded from its
@@ -78,28 +78,27 @@ class SharedControlConfig:
     """Settings of the shared-control tick.
 
     Attributes:
-        arbitration: mode (``"none" | "simple" | "auto"``) and its parameters.
+        arbitration: mode (``"none" | "simple" | "auto"``) and its parameters. In a
+            :class:`~cosurg.task.TaskConfig`, each trial's own mode replaces ``mode``.
         horizon: m, the number of periods predicted by Algorithm 2.
-        max_step_mm: largest tool displacement per period [mm] (rate limit; the
-            remainder carries over). 1 mm is four autonomy steps, and 100 mm/s at
-            100 Hz, above the hand speeds of this task; set it from your period.
-        workspace: the box the tool is kept in [mm].
+        max_speed_mm_s: rate limit of the tool command [mm/s]; per period it is
+            ``max_speed_mm_s * period_s`` (1 mm per 10 ms: four autonomy steps, above
+            the hand speeds of this task), and the remainder carries over.
     """
 
     arbitration: ArbitrationConfig = field(default_factory=ArbitrationConfig)
     horizon: int = 10
-    max_step_mm: float = 1.0
-    workspace: Workspace = field(default_factory=Workspace)
+    max_speed_mm_s: float = 100.0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.horizon, int) and self.horizon >= 1):
-            raise ConfigError(
-                f"shared control horizon: expected an integer >= 1, got {self.horizon!r}"
-            )
-        if not (math.isfinite(self.max_step_mm) and self.max_step_mm > 0.0):
-            raise ConfigError(
-                f"shared control max_step_mm: expected a finite value > 0, got {self.max_step_mm}"
-            )
+        if not (
+            isinstance(self.horizon, int) and not isinstance(self.horizon, bool)
+            and self.horizon >= 1
+        ):
+            raise ConfigError(f"shared horizon: expected an integer >= 1, got {self.horizon!r}")
+        v = self.max_speed_mm_s
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+            raise ConfigError(f"shared max_speed_mm_s: expected a finite value > 0, got {v!r}")
 
 
 def blend(alpha: ArrayLike, u_a: ArrayLike, u_h: ArrayLike) -> FloatArray:
@@ -127,6 +126,8 @@ class SharedController:
         potential_field: the autonomy; its path is the planned path.
         config: tick settings; the defaults if omitted.
         predictor: human-motion predictor; ``LMSPredictor()`` if omitted.
+        period_s: control period [s] (sets the rate limit per period).
+        workspace: the box the tool is kept in [mm]; ``Workspace()`` if omitted.
 
     The controller starts reset with tool and hand at the first path point; call
     :meth:`reset` to start elsewhere.
@@ -150,17 +151,25 @@ class SharedController:
         potential_field: PotentialField,
         config: SharedControlConfig | None = None,
         predictor: Predictor | None = None,
+        *,
+        period_s: float = 0.01,
+        workspace: Workspace | None = None,
     ) -> None:
         self.config = config = config if config is not None else SharedControlConfig()
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise ConfigError(f"shared control period_s: expected a value > 0 s, got {period_s}")
+        ws = workspace if workspace is not None else Workspace()
+        self.workspace = ws
         self.field = potential_field
         self.path = potential_field.path
         self.predictor: Predictor = predictor if predictor is not None else LMSPredictor()
         self.arbitration = make_arbitration(config.arbitration)
         m = config.horizon
-        self._lo = tuple(float(v) for v in config.workspace.lo)
-        self._hi = tuple(float(v) for v in config.workspace.hi)
-        self._carry_max = float(np.linalg.norm(config.workspace.size_mm))
-        self._max_step = float(config.max_step_mm)
+        self._lo = tuple(float(v) for v in ws.lo)
+        self._hi = tuple(float(v) for v in ws.hi)
+        self._carry_max = float(np.linalg.norm(ws.size_mm))
+        self._max_step = float(config.max_speed_mm_s) * float(period_s)
+        """Rate limit per period [mm]."""
         self._pred_hand = np.zeros((m, 3))
         self._pred_tool = np.zeros((m, 3))
         self._vec = np.zeros((5, 3))  # rows: tool, u_a, u_h, u, planned vector w
@@ -168,21 +177,27 @@ class SharedController:
         k = kernels()
         pf = potential_field
         self._geo = k.make_geo(self.path.points, pf.directions, self.path.s_mm)
-        par = np.zeros(k.P_SIZE)
-        par[k.P_K1], par[k.P_K2], par[k.P_KACC] = pf.k_att1, pf.k_att2 * pf.spacing_mm, pf.k_acc
-        par[k.P_STEP], par[k.P_EPS2], par[k.P_TAIL] = pf.step_length_mm, pf.eps_mm**2, pf.tail
-        par[k.P_TAR : k.P_TAR + 3] = pf.target
-        par[k.P_LO : k.P_LO + 3], par[k.P_HI : k.P_HI + 3] = self._lo, self._hi
-        par[k.P_LOOKAHEAD] = m * pf.step_length_mm
         pred = self.predictor
         # The kernel runs LMSPredictor's update and prediction on its state arrays (not
         # for subclasses, which may override them).
-        self._fused = isinstance(pred, LMSPredictor) and type(pred) is LMSPredictor
+        self._fused = type(pred) is LMSPredictor
+        par = k.make_params(
+            k_att1=pf.k_att1,
+            k_att2=pf.k_att2 * pf.spacing_mm,
+            k_acc=pf.k_acc,
+            step_mm=pf.step_length_mm,
+            eps2_mm2=pf.eps_mm**2,
+            tail=pf.tail,
+            target=pf.target,
+            lo=self._lo,
+            hi=self._hi,
+            lookahead_mm=m * pf.step_length_mm,
+        )
         if isinstance(pred, LMSPredictor) and self._fused:
-            par[k.P_USE_LMS], par[k.P_MU], par[k.P_LMS_EPS] = 1.0, pred.mu, pred.eps
-            par[k.P_NORMALISED] = float(pred.variant != "plain")
-            par[k.P_INCREMENTS] = float(pred.variant == "increment_nlms")
-            lms: tuple[np.ndarray, ...] = (pred._w, pred._x, pred._last, pred._count, pred._window)
+            par[0]["use_lms"], par[0]["mu"], par[0]["lms_eps"] = True, pred.mu, pred.eps
+            par[0]["normalised"] = pred.variant != "plain"
+            par[0]["increments"] = pred.variant == "increment_nlms"
+            lms: tuple[np.ndarray, ...] = tuple(pred.state)
         else:  # placeholders of the same types
             lms = (np.zeros((3, 1)), np.zeros((3, 1)), np.zeros(3), np.zeros(1, np.int64))
             lms = (*lms, np.zeros((3, 1)))
@@ -269,6 +284,24 @@ class SharedController:
         return kx, ky, kz
 
     # -- the tick -----------------------------------------------------------------
+
+    def hold(self, t: float = math.nan) -> FloatArray:
+        """A held period (device dropout, bad sample, e-stop): the tool stays where it is.
+
+        No prediction, arbitration or autonomy step is taken, the hand is ignored, and
+        the rate limit's carry is dropped, so nothing queued before the hold moves the
+        tool after it. The next :meth:`step` measures u_h from the last hand position
+        seen before the hold: a live device re-anchors its clutch so that it does not jump.
+
+        Returns:
+            (3,) the tool position [mm], unchanged (:attr:`tool_position`).
+        """
+        self.t = t
+        self._carry = (0.0, 0.0, 0.0)
+        v = self._vec
+        for row in (1, 2, 3):  # u_a, u_h, u
+            v[row, 0] = v[row, 1] = v[row, 2] = 0.0
+        return self.tool_position
 
     def step(self, human_position: Sequence[float] | FloatArray, t: float = math.nan) -> FloatArray:
         """One control period: predict, arbitrate, command.

@@ -2,15 +2,22 @@
 
 * :mod:`~cosurg.planning.rollout`: greedy rollout of a learned policy, cell path in mm.
 * :mod:`~cosurg.planning.smoothing`: kernel convolution + cubic spline, curvature radius.
-* :mod:`~cosurg.planning.path`: closest point, distance, tangent, arc-length progress.
+* :mod:`~cosurg.planning.polyline`: closest point, distance, tangent, arc-length progress.
 * :mod:`~cosurg.planning.potential_field`: the potential field of eq. (6)-(8).
 * :mod:`~cosurg.planning.figures`: Fig. 2 (imports matplotlib only when called).
 """
 
 from cosurg.planning.figures import plot_planned_path, realignment_trajectories
-from cosurg.planning.path import Closest, Path
-from cosurg.planning.potential_field import PotentialField
-from cosurg.planning.rollout import PlannedPath, Rollout, plan_path, rollout_policy
+from cosurg.planning.polyline import Closest, Polyline
+from cosurg.planning.potential_field import FieldConfig, PotentialField
+from cosurg.planning.rollout import (
+    DemoPlan,
+    PlannedPath,
+    Rollout,
+    plan_from_demonstration,
+    plan_path,
+    rollout_policy,
+)
 from cosurg.planning.smoothing import (
     SmoothingComparison,
     compare_smoothing,
@@ -24,7 +31,9 @@ from cosurg.planning.smoothing import (
 
 __all__ = [
     "Closest",
-    "Path",
+    "DemoPlan",
+    "FieldConfig",
+    "Polyline",
     "PlannedPath",
     "PotentialField",
     "Rollout",
@@ -34,6 +43,7 @@ __all__ = [
     "cubic_spline",
     "curvature_radii",
     "min_curvature_radius",
+    "plan_from_demonstration",
     "plan_path",
     "plot_planned_path",
     "realignment_trajectories",

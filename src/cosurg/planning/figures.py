@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import ConfigError
-from cosurg.planning.smoothing import _as_path
+from cosurg.validate import as_points_mm
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -93,8 +93,8 @@ def plot_planned_path(
 
     from cosurg.planning.potential_field import PotentialField
 
-    raw = _as_path(raw_mm, "raw_mm")
-    smooth = _as_path(smooth_mm, "smooth_mm")
+    raw = as_points_mm(raw_mm, "raw_mm")
+    smooth = as_points_mm(smooth_mm, "smooth_mm")
     if n_trajectories < 0 or n_arrows < 2:
         raise ConfigError(
             f"figure: need n_trajectories >= 0 and n_arrows >= 2, got {n_trajectories}, {n_arrows}"

@@ -60,12 +60,14 @@ to 1e-9); this class is the reference form, vectorised over positions.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import ConfigError
-from cosurg.planning.path import Path, segment_tangents
+from cosurg.planning.polyline import Polyline, segment_tangents
+from cosurg.validate import as_point_mm
 
 FloatArray = NDArray[np.float64]
 
@@ -75,12 +77,11 @@ FAR_MM = 1e9
 _CHUNK = 1 << 18  # elements of the (M, N) temporaries in the array form
 
 
-class PotentialField:
-    """The field of eq. (6)-(8) around one planned path.
+@dataclass(frozen=True)
+class FieldConfig:
+    """Gains and step of the potential field (eq. 6-8).
 
-    Args:
-        path_points: (N, 3) planned path [mm] (see :class:`~cosurg.planning.path.Path`).
-        target: (3,) target [mm]; the last path point if omitted.
+    Attributes:
         k_att1: gain of the pull towards the target [1/mm].
         k_att2: gain of the pull towards the path points, per mm of path (see the
             module docstring for the normalisation by the point spacing).
@@ -89,45 +90,60 @@ class PotentialField:
         eps_mm: softening length of every ``|p_i - p|`` [mm].
 
     Raises:
-        ConfigError: for non-finite or negative gains, a non-positive step or eps,
-            or a target that is not a finite (3,) position.
-        DataError: for invalid path points.
+        ConfigError: for non-finite or negative gains, a non-positive step or eps.
+    """
+
+    k_att1: float = 1e-3
+    k_att2: float = 1.0
+    k_acc: float = 12.0
+    step_length_mm: float = 0.25
+    eps_mm: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in ("k_att1", "k_att2", "k_acc"):
+            v = getattr(self, name)
+            if not (_is_real(v) and math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"field {name}: expected a finite gain >= 0, got {v!r}")
+        for name in ("step_length_mm", "eps_mm"):
+            v = getattr(self, name)
+            if not (_is_real(v) and math.isfinite(v) and v > 0.0):
+                raise ConfigError(f"field {name}: expected a finite value > 0, got {v!r}")
+
+
+def _is_real(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+class PotentialField:
+    """The field of eq. (6)-(8) around one planned path.
+
+    Args:
+        path_points: (N, 3) planned path [mm] (see :class:`~cosurg.planning.Polyline`).
+        target: (3,) target [mm]; the last path point if omitted.
+        config: gains and step; ``FieldConfig()`` if omitted.
+
+    Raises:
+        DataError: for invalid path points or a target that is not a finite (3,) position.
     """
 
     def __init__(
         self,
         path_points: ArrayLike,
         target: ArrayLike | None = None,
-        k_att1: float = 1e-3,
-        k_att2: float = 1.0,
-        k_acc: float = 12.0,
-        step_length_mm: float = 0.25,
-        eps_mm: float = 1e-3,
+        config: FieldConfig | None = None,
     ) -> None:
-        for name, v in (("k_att1", k_att1), ("k_att2", k_att2), ("k_acc", k_acc)):
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ConfigError(f"potential field {name}: expected a finite gain >= 0, got {v}")
-        for name, v in (("step_length_mm", step_length_mm), ("eps_mm", eps_mm)):
-            if not (math.isfinite(v) and v > 0.0):
-                raise ConfigError(f"potential field {name}: expected a finite value > 0, got {v}")
-        self.path = Path(path_points)
+        self.config = cfg = config if config is not None else FieldConfig()
+        self.path = Polyline(path_points)
         pts = self.path.points
         n = len(pts)
-        if target is None:
-            tar = pts[-1].copy()
-        else:
-            tar = np.array(target, dtype=np.float64)
-            if tar.shape != (3,) or not np.all(np.isfinite(tar)):
-                raise ConfigError(
-                    f"potential field target: expected a finite (3,) [mm], got {target!r}"
-                )
+        tar = pts[-1].copy() if target is None else as_point_mm(target, "potential field target")
         self.target = tar
         self.target.flags.writeable = False
-        self.k_att1 = float(k_att1)
-        self.k_att2 = float(k_att2)
-        self.k_acc = float(k_acc)
-        self.step_length_mm = float(step_length_mm)
-        self.eps_mm = float(eps_mm)
+        self.k_att1 = float(cfg.k_att1)
+        self.k_att2 = float(cfg.k_att2)
+        self.k_acc = float(cfg.k_acc)
+        self.step_length_mm = float(cfg.step_length_mm)
+        self.eps_mm = float(cfg.eps_mm)
         self.spacing_mm = self.path.length_mm / (n - 1)
         self._k2 = self.k_att2 * self.spacing_mm  # k_att2' of eq. (7)
         # Direction of eq. (8) at each point: zero at the last point and its repeats.

@@ -23,12 +23,14 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.errors import ConfigError
+from cosurg.errors import ConfigError, DataError
 from cosurg.lfd.mdp import greedy_rollout
 from cosurg.planning.smoothing import DEFAULT_SPACING_MM, smooth_path
+from cosurg.validate import as_point_mm, as_points_mm
 from cosurg.workspace import Grid
 
 if TYPE_CHECKING:
+    from cosurg.lfd import IRLConfig, Learned
     from cosurg.lfd.policy import LearnedPolicy
 
 FloatArray = NDArray[np.float64]
@@ -61,9 +63,7 @@ class PlannedPath(NamedTuple):
 
 def _position(grid: Grid, p: ArrayLike, name: str) -> FloatArray:
     """Validate a task-frame position: (3,) finite, inside the grid's workspace."""
-    q = np.asarray(p, dtype=np.float64)
-    if q.shape != (3,) or not np.all(np.isfinite(q)):
-        raise ConfigError(f"{name}: expected 3 finite values in mm, got {np.asarray(p).tolist()}")
+    q = as_point_mm(p, name)
     if not bool(grid.workspace.contains(q)):
         ws = grid.workspace
         raise ConfigError(
@@ -142,3 +142,51 @@ def plan_path(
     distinct = np.any(ro.path_mm[1:] != ro.path_mm[:1])
     smooth = smooth_path(ro.path_mm, spacing_mm) if distinct else ro.path_mm[:1].copy()
     return PlannedPath(raw_mm=ro.path_mm, smooth_mm=smooth, states=ro.states, reached=ro.reached)
+
+
+class DemoPlan(NamedTuple):
+    """What :func:`plan_from_demonstration` gives: the IRL run and the planned path."""
+
+    learned: Learned
+    """The LfD run (:func:`cosurg.lfd.learn`): reward, Q-table, history, summary."""
+    plan: PlannedPath
+    """The greedy rollout from the demonstration's start and its smoothed path."""
+
+
+def plan_from_demonstration(
+    positions_mm: ArrayLike,
+    irl_config: IRLConfig | None = None,
+    seed: int = 0,
+    *,
+    algo: str = "deep",
+    name: str = "demonstration",
+    spacing_mm: float = DEFAULT_SPACING_MM,
+) -> DemoPlan:
+    """Learn from one demonstration and plan the autonomy's path (Sec. II).
+
+    The one place of the rule "the planned path must reach the target".
+
+    Args:
+        positions_mm: (N, 3) demonstration positions [mm]; the start first, the target last.
+        irl_config: IRL settings (``IRLConfig()`` if omitted).
+        seed: seeds the IRL run (see :func:`cosurg.lfd.learn`).
+        algo: ``"deep"`` or ``"linear"``.
+        name: what the demonstration is, for the error message.
+        spacing_mm: point spacing of the smoothed path [mm].
+
+    Raises:
+        DataError: the greedy path does not reach the demonstration's target, so
+            there is no path for the autonomy to follow.
+    """
+    from cosurg.lfd import IRLConfig, learn
+
+    p = as_points_mm(positions_mm, f"{name} positions", distinct=True)
+    cfg = irl_config if irl_config is not None else IRLConfig()
+    done = learn(p, algo, cfg, seed=seed)
+    plan = plan_path(done.policy, start_mm=p[0], target_mm=p[-1], spacing_mm=spacing_mm)
+    if not plan.reached or len(plan.smooth_mm) < 2:
+        raise DataError(
+            f"{name}: the learned {algo} IRL policy does not reach the target "
+            f"(irl.iterations = {cfg.iterations}); cannot plan a path for the autonomy"
+        )
+    return DemoPlan(done, plan)

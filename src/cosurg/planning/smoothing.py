@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
 from cosurg.errors import ConfigError, DataError
+from cosurg.validate import as_points_mm
 
 FloatArray = NDArray[np.float64]
 
@@ -72,19 +73,6 @@ class SmoothingComparison(NamedTuple):
     """Convolution, then cubic spline (:func:`smooth_path`)."""
 
 
-def _as_path(points: ArrayLike, name: str = "points") -> FloatArray:
-    """Validate a path where it enters: (N, 3) finite floats with N >= 2."""
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise DataError(f"{name}: expected an (N, 3) array of positions in mm, got shape {p.shape}")
-    if p.shape[0] < 2:
-        raise DataError(f"{name}: need at least 2 points, got {p.shape[0]}")
-    if not np.all(np.isfinite(p)):
-        bad = int(np.flatnonzero(~np.all(np.isfinite(p), axis=1))[0])
-        raise DataError(f"{name}: point {bad} is not finite: {p[bad].tolist()}")
-    return p
-
-
 def _check_spacing(spacing_mm: float) -> float:
     s = float(spacing_mm)
     if not (np.isfinite(s) and s > 0.0):
@@ -107,7 +95,7 @@ def convolve_path(points: ArrayLike) -> FloatArray:
     Returns:
         (N, 3) smoothed path [mm]; row 0 and row N-1 equal the input's.
     """
-    p = _as_path(points)
+    p = as_points_mm(points, "points")
     out = p.copy()
     k0, k1, k2 = KERNEL
     out[1:-1] = k0 * p[:-2] + k1 * p[1:-1] + k2 * p[2:]
@@ -127,7 +115,7 @@ def cubic_spline(points: ArrayLike) -> CubicSpline:
         A ``CubicSpline`` with ``"natural"`` ends, mapping chord length [mm] to
         positions (3,) [mm].
     """
-    p = _drop_repeats(_as_path(points))
+    p = _drop_repeats(as_points_mm(points, "points"))
     if p.shape[0] < 2:
         raise DataError("points: need at least 2 distinct points, got all equal")
     t = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
@@ -159,7 +147,7 @@ def resample_polyline(points: ArrayLike, spacing_mm: float = DEFAULT_SPACING_MM)
         (K, 3) points [mm] with the input's first and last points as endpoints.
     """
     spacing_mm = _check_spacing(spacing_mm)
-    p = _drop_repeats(_as_path(points))
+    p = _drop_repeats(as_points_mm(points, "points"))
     if p.shape[0] < 2:
         raise DataError("points: need at least 2 distinct points, got all equal")
     s = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))))
@@ -187,7 +175,7 @@ def smooth_path(
         input's first and last points.
     """
     spacing_mm = _check_spacing(spacing_mm)
-    p = _drop_repeats(_as_path(points))
+    p = _drop_repeats(as_points_mm(points, "points"))
     if p.shape[0] < 2:
         raise DataError("points: need at least 2 distinct points, got all equal")
     knots = convolve_path(p) if convolve else p
@@ -214,7 +202,7 @@ def curvature_radii(points: ArrayLike) -> FloatArray:
     Returns:
         (M - 2,) radii [mm] for the M distinct points (empty if M < 3).
     """
-    p = _drop_repeats(_as_path(points))
+    p = _drop_repeats(as_points_mm(points, "points"))
     a, b = np.diff(p[:-1], axis=0), np.diff(p[1:], axis=0)
     num = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) * np.linalg.norm(a + b, axis=1)
     den = 2.0 * np.linalg.norm(np.cross(a, b), axis=1)

@@ -31,8 +31,7 @@ _LAZY = {
     "TrialRecord": "trajectory_follow",
     "TrajectoryFollowTask": "trajectory_follow",
     "run_trial": "trajectory_follow",
-    "bundled_trial": "trajectory_follow",
-    "learn_planned_path": "trajectory_follow",
+    "bundled_path": "trajectory_follow",
     "TrajectoryFollowEnv": "env",
 }
 

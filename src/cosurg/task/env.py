@@ -1,6 +1,6 @@
 """The trajectory-following task as a Gymnasium environment (issue #4 §5).
 
-``gymnasium.make("cosurg/TrajectoryFollow-v0", trial=1, disturbance=True, mode="auto",
+``gymnasium.make("cosurg/TrajectoryFollow-v0", path=1, disturbance=True, mode="auto",
 backend="kinematic")``; the agent plays the operator.
 
 * **Action**: the operator's hand position in the task frame, ``Box(workspace lo,
@@ -26,8 +26,9 @@ backend="kinematic")``; the agent plays the operator.
   ``run_trial(TrialSpec(..., seed=s))``; ``reset()`` without a seed draws a trial
   seed from ``self.np_random``. Everything else is deterministic.
 
-``trial`` selects the bundled demonstration (the reference); the planned path is
-learned from it with exact deep MaxEnt IRL once per process per trial (about 1 s).
+``path`` selects the bundled demonstration 1..4 (the reference; ``trial=`` is its
+deprecated former name, accepted with a warning until the next version); the planned
+path is learned from it with exact deep MaxEnt IRL once per process per path (about 1 s).
 Pass ``reference_mm=`` and/or ``planned_mm=`` to use your own paths (a reference
 without a planned path is learned from too). MuJoCo is imported only for
 ``backend="mujoco"``. No rendering (``render_mode`` must be None).
@@ -36,6 +37,7 @@ without a planned path is learned from too). MuJoCo is imported only for
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -45,12 +47,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from cosurg.control.fuzzy import RULE_SETS
 from cosurg.errors import ConfigError
+from cosurg.planning.rollout import plan_from_demonstration
 from cosurg.task.trajectory_follow import (
     TaskConfig,
     TrajectoryFollowTask,
     TrialRecord,
-    bundled_trial,
-    learn_planned_path,
+    bundled_path,
 )
 
 FloatArray = NDArray[np.float64]
@@ -64,7 +66,7 @@ class TrajectoryFollowEnv(gym.Env[Obs, FloatArray]):
     """The task of Sec. IV-B with the agent as the operator.
 
     Args:
-        trial: bundled demonstration 1..4 (ignored when ``reference_mm`` is given).
+        path: bundled demonstration 1..4 (ignored when ``reference_mm`` is given).
         disturbance: apply the step disturbance.
         mode: ``"none"``, ``"simple"`` or ``"auto"``.
         backend: robot backend; overrides ``config.backend``.
@@ -72,13 +74,14 @@ class TrajectoryFollowEnv(gym.Env[Obs, FloatArray]):
         reference_mm: (M, 3) reference path [mm] instead of the bundled one.
         planned_mm: (K, 3) planned path [mm]; learned from the reference if omitted.
         render_mode: must be None.
+        trial: deprecated name of ``path``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
 
     def __init__(
         self,
-        trial: int = 1,
+        path: int = 1,
         disturbance: bool = True,
         mode: str = "auto",
         backend: str = "kinematic",
@@ -86,18 +89,29 @@ class TrajectoryFollowEnv(gym.Env[Obs, FloatArray]):
         reference_mm: ArrayLike | None = None,
         planned_mm: ArrayLike | None = None,
         render_mode: str | None = None,
+        trial: int | None = None,
     ) -> None:
+        if trial is not None:
+            warnings.warn(
+                "TrajectoryFollowEnv(trial=...) is deprecated; use path=...",
+                DeprecationWarning,
+                stacklevel=2,
+            )
+            path = trial
         if render_mode is not None:
             raise ConfigError(f"render_mode: this environment does not render, got {render_mode!r}")
         cfg = config if config is not None else TaskConfig()
         if backend != cfg.backend:
             cfg = dataclasses.replace(cfg, backend=backend)
         if reference_mm is None:
-            reference, planned_default = bundled_trial(trial)
+            reference, planned_default = bundled_path(path)
             planned = planned_default if planned_mm is None else planned_mm
         else:
             reference = np.asarray(reference_mm, dtype=np.float64)
-            planned = learn_planned_path(reference) if planned_mm is None else planned_mm
+            if planned_mm is None:
+                planned = plan_from_demonstration(reference, name="reference_mm").plan.smooth_mm
+            else:
+                planned = planned_mm
         self.config = cfg
         self.task = TrajectoryFollowTask(reference, planned, mode, disturbance, cfg)
         self.render_mode = render_mode

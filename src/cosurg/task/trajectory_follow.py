@@ -35,26 +35,27 @@ independent and one integer reproduces the trial.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.control.arbitration import ARBITRATIONS, ArbitrationConfig
-from cosurg.control.fuzzy import FuzzyConfig
-from cosurg.control.prediction import LMSPredictor
+from cosurg.control.arbitration import ARBITRATIONS
+from cosurg.control.prediction import LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedControlConfig, SharedController
-from cosurg.errors import ConfigError, DataError, RobotError
+from cosurg.errors import ConfigError, RobotError
 from cosurg.operators.base import InputDevice
-from cosurg.planning.path import Path
-from cosurg.planning.potential_field import PotentialField
+from cosurg.planning.polyline import Polyline
+from cosurg.planning.potential_field import FieldConfig, PotentialField
 from cosurg.robot.base import RobotBackend
 from cosurg.robot.registry import make_robot, registered_robots
 from cosurg.task.mapping import BOX_CENTRE_DEPTH_M, TaskFrame
+from cosurg.validate import as_points_mm
 from cosurg.workspace import Workspace
 
 FloatArray = NDArray[np.float64]
@@ -66,7 +67,7 @@ MODES = tuple(ARBITRATIONS)
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """Settings of a trial.
+    """Settings of a trial. Every setting has one dotted path (``task.shared.horizon``).
 
     Attributes:
         period_s: control period [s] (10 ms, the dVRK ROS bridge rate).
@@ -78,19 +79,14 @@ class TaskConfig:
             task does not apply it: simulated operators give task-frame positions with
             the scale already applied (it is here so a run records it, and for
             :class:`~cosurg.task.mapping.Teleoperation` of live devices).
-        backend: robot backend name (``"kinematic"`` or ``"mujoco"``).
-        horizon: m, the prediction horizon of Algorithm 2 [periods].
-        simple_alpha: alpha of ``"simple"``, and the starting alpha of ``"auto"``.
-        alpha_min, alpha_max: clip of alpha in ``"auto"``.
-        rule_thresholds_mm: distances to the planned path where the fuzzy rule set
-            switches conservative -> moderate -> aggressive [mm].
-        fuzzy: membership functions of the fuzzy engine.
-        max_speed_mm_s: rate limit of the tool command [mm/s]; the controller's
-            ``max_step_mm`` is this times ``period_s`` (1 mm per 10 ms).
-        step_length_mm: autonomy step per period along the potential field [mm].
-        k_att1, k_att2, k_acc: potential-field gains of eq. (6)-(8).
-        lms_taps, lms_variant, lms_mu: the LMS predictor (eq. 10-11); ``lms_mu``
-            None takes the variant's default.
+        backend: robot backend name (one of ``registered_robots()``).
+        shared: the shared-control tick: ``horizon`` (m of Algorithm 2),
+            ``max_speed_mm_s`` (the command's rate limit) and ``arbitration``
+            (``alpha`` of ``"simple"`` and the start of ``"auto"``, ``alpha_min``,
+            ``alpha_max``, ``thresholds_mm`` of the rule sets, ``fuzzy``); each
+            trial's mode replaces ``arbitration.mode``.
+        field: the potential field of eq. (6)-(8) (gains and the autonomy step).
+        lms: the LMS predictor of eq. (10)-(11).
         workspace: the task box [mm]; the tool is kept inside it.
         box_depth_m: depth of the box's centre below the RCM [m] (task frame placement).
     """
@@ -102,37 +98,20 @@ class TaskConfig:
     disturbance_t_s: float = 3.0
     motion_scale: float = 0.2
     backend: str = "kinematic"
-    horizon: int = 10
-    simple_alpha: float = 0.5
-    alpha_min: float = 0.0
-    alpha_max: float = 1.0
-    rule_thresholds_mm: tuple[float, float] = (0.2, 0.4)
-    fuzzy: FuzzyConfig = field(default_factory=FuzzyConfig)
-    max_speed_mm_s: float = 100.0
-    step_length_mm: float = 0.25
-    k_att1: float = 1e-3
-    k_att2: float = 1.0
-    k_acc: float = 12.0
-    lms_taps: int = 8
-    lms_variant: str = "increment_nlms"
-    lms_mu: float | None = None
-    workspace: Workspace = field(default_factory=Workspace)
+    shared: SharedControlConfig = dataclasses.field(default_factory=SharedControlConfig)
+    field: FieldConfig = dataclasses.field(default_factory=FieldConfig)
+    lms: LMSConfig = dataclasses.field(default_factory=LMSConfig)
+    workspace: Workspace = dataclasses.field(default_factory=Workspace)
     box_depth_m: float = BOX_CENTRE_DEPTH_M
 
     def __post_init__(self) -> None:
-        for name in (
-            "period_s",
-            "time_limit_s",
-            "target_radius_mm",
-            "max_speed_mm_s",
-            "motion_scale",
-        ):
+        for name in ("period_s", "time_limit_s", "target_radius_mm", "motion_scale"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+            if not (_is_real(v) and math.isfinite(v) and v > 0.0):
                 raise ConfigError(f"task {name}: expected a finite value > 0, got {v!r}")
         for name in ("disturbance_mm", "disturbance_t_s"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
+            if not (_is_real(v) and math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"task {name}: expected a finite value >= 0, got {v!r}")
         if self.time_limit_s < self.period_s:
             raise ConfigError(
@@ -143,9 +122,15 @@ class TaskConfig:
             raise ConfigError(
                 f"task backend: expected one of {registered_robots()}, got {self.backend!r}"
             )
-        # Build the parts once so that every field is validated where it enters.
-        self.shared_control("auto")
-        LMSPredictor(self.lms_taps, self.lms_mu, self.lms_variant)  # type: ignore[arg-type]
+        for name, cls in (
+            ("shared", SharedControlConfig),
+            ("field", FieldConfig),
+            ("lms", LMSConfig),
+            ("workspace", Workspace),
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, cls):
+                raise ConfigError(f"task {name}: expected a {cls.__name__}, got {v!r}")
         self.task_frame()
 
     @property
@@ -157,36 +142,19 @@ class TaskConfig:
         """The controller's settings for one mode."""
         if mode not in MODES:
             raise ConfigError(f"task mode: expected one of {MODES}, got {mode!r}")
-        arbitration = ArbitrationConfig(
-            mode=mode,
-            alpha=self.simple_alpha,
-            alpha_min=self.alpha_min,
-            alpha_max=self.alpha_max,
-            thresholds_mm=self.rule_thresholds_mm,
-            fuzzy=self.fuzzy,
-        )
-        return SharedControlConfig(
-            arbitration=arbitration,
-            horizon=self.horizon,
-            max_step_mm=self.max_speed_mm_s * self.period_s,
-            workspace=self.workspace,
-        )
+        return replace(self.shared, arbitration=replace(self.shared.arbitration, mode=mode))
 
     def task_frame(self) -> TaskFrame:
         """The task-to-base transform for this workspace."""
         return TaskFrame.under_rcm(self.workspace, self.box_depth_m)
 
 
+def _is_real(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
 def _path_array(p: ArrayLike, name: str) -> FloatArray:
-    a = np.array(p, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 2 or not np.all(np.isfinite(a)):
-        raise DataError(
-            f"trial {name}: expected a finite (N, 3) path [mm] with N >= 2, got shape {a.shape}"
-        )
-    if not np.any(a[1:] != a[:1]):
-        raise DataError(f"trial {name}: all points are equal; a path needs two distinct points")
-    a.flags.writeable = False
-    return a
+    return as_points_mm(p, f"trial {name}", distinct=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -243,6 +211,8 @@ class TrialRecord:
             robot step, i.e. at t + period_s [mm].
         q: (T, 6) measured joints at the same time [rad, rad, m, rad, rad, rad].
         ik_clamped: (T,) bool, whether the robot reported clamping the command.
+        held: (T,) bool, ticks on which the tool was held (a live device's dropout,
+            bad sample or e-stop; never in a simulated trial).
         success: whether the target was reached in time.
         completion_time_s: time of reaching the target [s]; NaN if not reached.
         disturbance_vector_mm: (3,) the step disturbance [mm]; zeros without one.
@@ -261,6 +231,7 @@ class TrialRecord:
     measured: FloatArray
     q: FloatArray
     ik_clamped: NDArray[np.bool_]
+    held: NDArray[np.bool_]
     success: bool
     completion_time_s: float
     disturbance_vector_mm: FloatArray
@@ -331,17 +302,15 @@ class TrajectoryFollowTask:
         self.mode = mode
         self.disturbance = bool(disturbance)
         self.frame = cfg.task_frame()
-        pf = PotentialField(
-            self.planned_mm,
-            self.target_mm,
-            k_att1=cfg.k_att1,
-            k_att2=cfg.k_att2,
-            k_acc=cfg.k_acc,
-            step_length_mm=cfg.step_length_mm,
+        pf = PotentialField(self.planned_mm, self.target_mm, cfg.field)
+        self.controller = SharedController(
+            pf,
+            cfg.shared_control(mode),
+            LMSPredictor(cfg.lms),
+            period_s=cfg.period_s,
+            workspace=cfg.workspace,
         )
-        predictor = LMSPredictor(cfg.lms_taps, cfg.lms_mu, cfg.lms_variant)  # type: ignore[arg-type]
-        self.controller = SharedController(pf, cfg.shared_control(mode), predictor)
-        self.reference_path = Path(self.reference_mm)
+        self.reference_path = Polyline(self.reference_mm)
         self._owns_robot = robot is None
         self.robot = make_robot(cfg.backend) if robot is None else robot
         try:
@@ -356,7 +325,7 @@ class TrajectoryFollowTask:
                 f"it with the tool down ({start.reason})"
             )
         self._q_start = start.q
-        n, m = cfg.n_ticks_max, cfg.horizon
+        n, m = cfg.n_ticks_max, cfg.shared.horizon
         self._t = np.zeros(n)
         self._hand = np.zeros((n, 3))
         self._pred = np.zeros((n, m, 3))
@@ -368,6 +337,7 @@ class TrajectoryFollowTask:
         self._meas = np.zeros((n, 3))
         self._q = np.zeros((n, 6))
         self._clamped = np.zeros(n, dtype=np.bool_)
+        self._held = np.zeros(n, dtype=np.bool_)
         self._pose = self.frame.tip_pose_m(self.start_mm)
         self._tool = np.zeros(3)
         self.tool_mm = self._tool.view()
@@ -415,8 +385,12 @@ class TrajectoryFollowTask:
         self.done = False
         self.success = False
 
-    def tick(self, hand_mm: FloatArray | Sequence[float]) -> bool:
+    def tick(self, hand_mm: FloatArray | Sequence[float], hold: bool = False) -> bool:
         """One control period with the operator's hand position (3,) [mm]; True when done.
+
+        With ``hold`` (a live device's dropout, a bad sample, an e-stop) the tool holds
+        where it is: the controller takes no step (:meth:`SharedController.hold`), the
+        hand is recorded but not used, and the robot is sent its current command again.
 
         Raises:
             ConfigError: if called after the trial ended (call :meth:`reset`).
@@ -439,7 +413,8 @@ class TrajectoryFollowTask:
         hand = self._hand[k]
         hand[0], hand[1], hand[2] = hx, hy, hz
         ctrl = self.controller
-        cmd = ctrl.step(h, t)
+        cmd = ctrl.hold(t) if hold else ctrl.step(h, t)
+        self._held[k] = hold
         self._t[k] = t
         self._cmd[k] = cmd
         self._pred[k] = ctrl.predicted_positions
@@ -490,6 +465,7 @@ class TrajectoryFollowTask:
             measured=cut(self._meas),
             q=cut(self._q),
             ik_clamped=cut(self._clamped),
+            held=cut(self._held),
             success=self.success,
             completion_time_s=n * self._period if self.success else math.nan,
             disturbance_vector_mm=dv,
@@ -542,40 +518,16 @@ def run_trial(
         task.close()
 
 
-def learn_planned_path(positions_mm: ArrayLike, seed: int = 0) -> FloatArray:
-    """The smoothed LfD path of a demonstration: exact deep MaxEnt IRL, then plan (Sec. II).
-
-    Args:
-        positions_mm: (N, 3) demonstration positions [mm] (start first, target last).
-        seed: seed of the reward network's initialisation.
-
-    Returns:
-        (K, 3) smoothed planned path [mm].
-
-    Raises:
-        DataError: if the learned policy does not reach the target.
-    """
-    from cosurg.lfd import learn
-    from cosurg.planning.rollout import plan_path
-
-    p = _path_array(positions_mm, "demonstration positions")
-    plan = plan_path(learn(p, "deep", seed=seed).policy, start_mm=p[0], target_mm=p[-1])
-    if not plan.reached or len(plan.smooth_mm) < 2:
-        raise DataError(
-            "learned policy does not reach the demonstration's target; "
-            "cannot plan a path for the autonomy"
-        )
-    out = np.array(plan.smooth_mm, dtype=np.float64)
-    out.flags.writeable = False
-    return out
-
-
 @functools.cache
-def bundled_trial(trial: int) -> tuple[FloatArray, FloatArray]:
-    """(reference_mm, planned_mm) of bundled trial 1..4, learned once per process (~1 s)."""
+def bundled_path(path: int) -> tuple[FloatArray, FloatArray]:
+    """(reference_mm, planned_mm) of bundled path 1..4, learned once per process (~1 s)."""
     from cosurg.demos import load_bundled
+    from cosurg.planning.rollout import plan_from_demonstration
 
-    demo = load_bundled(trial)
+    demo = load_bundled(path)
     reference = np.array(demo.positions, dtype=np.float64)
     reference.flags.writeable = False
-    return reference, learn_planned_path(reference)
+    planned = plan_from_demonstration(reference, name=f"bundled path {path}").plan.smooth_mm
+    planned = np.array(planned, dtype=np.float64)
+    planned.flags.writeable = False
+    return reference, planned

@@ -1,7 +1,7 @@
 """A planned path as a polyline in the task frame (mm): closest point, tangent, progress.
 
 The closest point is on the polyline itself (on its segments), not only at its
-vertices. :meth:`Path.closest` takes arrays of positions: a ``cKDTree`` over the
+vertices. :meth:`Polyline.closest` takes arrays of positions: a ``cKDTree`` over the
 vertices gives the nearest-vertex distance ``d_v``; the closest point on any segment
 lies within ``d_v + L_max / 2`` of the query (its nearer endpoint is at most half a
 segment away from it), so only segments next to the vertices in that ball are
@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from cosurg.errors import DataError
+from cosurg.validate import as_points_mm
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -68,7 +69,7 @@ def segment_tangents(points: FloatArray) -> FloatArray:
     return d[nxt] / length[nxt, None]
 
 
-class Path:
+class Polyline:
     """An (N, 3) polyline in mm.
 
     Args:
@@ -86,11 +87,7 @@ class Path:
     """
 
     def __init__(self, points_mm: ArrayLike) -> None:
-        p = np.array(points_mm, dtype=np.float64)
-        if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 2:
-            raise DataError(f"path points: expected an (N, 3) array with N >= 2, got {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise DataError("path points: expected finite coordinates [mm], got NaN or inf")
+        p = as_points_mm(points_mm, "path points")
         seg = np.diff(p, axis=0)
         seg_len = np.linalg.norm(seg, axis=1)
         if not np.any(seg_len > 0.0):

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cosurg.errors import DataError
-from cosurg.planning.path import Path
+from cosurg.planning.polyline import Polyline
 
 
 def helix(n: int = 400) -> np.ndarray:
@@ -38,7 +38,7 @@ def bent() -> np.ndarray:
 
 
 def test_closest_matches_brute_force(bent: np.ndarray) -> None:
-    path = Path(bent)
+    path = Polyline(bent)
     rng = np.random.default_rng(3)
     q = bent[rng.integers(0, len(bent), 400)] + rng.normal(scale=6.0, size=(400, 3))
     c = path.closest(q)
@@ -52,7 +52,7 @@ def test_closest_matches_brute_force(bent: np.ndarray) -> None:
 
 
 def test_closest_is_on_segments_not_only_vertices() -> None:
-    path = Path([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]])
+    path = Polyline([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]])
     c = path.closest([4.0, 3.0, 0.0])
     np.testing.assert_allclose(c.point, [4.0, 0.0, 0.0])
     assert c.distance_mm == pytest.approx(3.0)
@@ -67,7 +67,7 @@ def test_closest_is_on_segments_not_only_vertices() -> None:
 
 def test_repeated_points_have_finite_tangents() -> None:
     p = np.array([[0, 0, 0], [0, 0, 0], [1, 0, 0], [1, 0, 0], [1, 2, 0], [1, 2, 0]], float)
-    path = Path(p)
+    path = Polyline(p)
     np.testing.assert_allclose(
         path.tangents, [[1, 0, 0], [1, 0, 0], [0, 1, 0], [0, 1, 0], [0, 1, 0]]
     )
@@ -82,11 +82,11 @@ def test_repeated_points_have_finite_tangents() -> None:
 )
 def test_invalid_paths_raise(points: object) -> None:
     with pytest.raises(DataError):
-        Path(points)  # type: ignore[arg-type]
+        Polyline(points)  # type: ignore[arg-type]
 
 
 def test_invalid_queries_raise() -> None:
-    path = Path(helix(20))
+    path = Polyline(helix(20))
     with pytest.raises(DataError):
         path.closest([np.nan, 0.0, 0.0])
     with pytest.raises(DataError):
@@ -100,7 +100,7 @@ coord = st.floats(-200.0, 200.0, allow_nan=False)
 @given(st.lists(st.tuples(coord, coord, coord), min_size=1, max_size=5))
 def test_closest_property(qs: list[tuple[float, float, float]]) -> None:
     pts = helix(50)
-    path = Path(pts)
+    path = Polyline(pts)
     q = np.array(qs)
     c = path.closest(q)
     dist, _ = brute_closest(pts, q)

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 
 from cosurg.errors import RobotError
-from cosurg.robot import PSMKinematics, check_robot, make_robot, registered_robots
+from cosurg.robot import PSMKinematics, check_robot, make_robot
 from cosurg.robot.base import rate_limit
+from cosurg.robot.registry import SIMULATED_ROBOTS
 
 KIN = PSMKinematics()
 
 
-@pytest.mark.parametrize("name", registered_robots())
+@pytest.mark.parametrize("name", SIMULATED_ROBOTS)
 def test_check_robot(name):
     check_robot(make_robot(name))
 
@@ -48,7 +49,7 @@ def _circle_path(n: int, radius_m: float = 0.015) -> np.ndarray:
     return poses
 
 
-@pytest.mark.parametrize("name", registered_robots())
+@pytest.mark.parametrize("name", SIMULATED_ROBOTS)
 def test_backends_follow_the_commanded_path(name):
     poses = _circle_path(300)  # 3 s at 10 ms: about 31 mm/s
     robot = make_robot(name, q0=KIN.inverse(poses[0]))
@@ -63,7 +64,7 @@ def test_backends_follow_the_commanded_path(name):
 
 def test_backends_agree_with_each_other():
     poses = _circle_path(200)
-    robots = [make_robot(n, q0=KIN.inverse(poses[0])) for n in registered_robots()]
+    robots = [make_robot(n, q0=KIN.inverse(poses[0])) for n in SIMULATED_ROBOTS]
     tips = np.empty((len(robots), len(poses), 3))
     for i, T in enumerate(poses):
         for k, robot in enumerate(robots):

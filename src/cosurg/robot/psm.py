@@ -57,6 +57,9 @@ _QDOT_MAX = np.array([np.pi / 2, np.pi / 2, 0.2, 2 * np.pi, 2 * np.pi, 2 * np.pi
 
 #: R_6_tip: the dVRK ``tooltip-offset`` rotation (ISI convention).
 R_6_TIP = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0]])
+#: Default tip offset [m]: cosurg's tool tip is the jaw tip, this far along the tip's z
+#: axis from the wrist-yaw axis. The dVRK's ``measured_cp`` uses 0 (the wrist-yaw axis
+#: point); :mod:`cosurg.robot.crtk.convert` converts between the two.
 JAW_TIP_M = 0.0102
 JAW_LIMITS = (-0.698, 1.396)
 JAW_SPEED_MAX = 2 * np.pi
@@ -101,16 +104,23 @@ def _link_constants() -> FloatArray:
 
 
 _A_LINKS = _link_constants()
-_T_6_TIP = np.eye(4)
-_T_6_TIP[:3, :3] = R_6_TIP
-_T_6_TIP[:3, 3] = R_6_TIP @ np.array([0.0, 0.0, JAW_TIP_M])
+def _t_6_tip(tip_offset_m: float) -> FloatArray:
+    """(4, 4) T_6_tip: the ``tooltip-offset`` rotation, then ``tip_offset_m`` along its z."""
+    t = np.eye(4)
+    t[:3, :3] = R_6_TIP
+    t[:3, 3] = R_6_TIP @ np.array([0.0, 0.0, tip_offset_m])
+    return t
 
 
-def frames(q: ArrayLike) -> FloatArray:
+_T_6_TIP = _t_6_tip(JAW_TIP_M)
+
+
+def frames(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     """Frames of links 1..6 and of the tool tip in the base (RCM) frame.
 
     Args:
         q: (..., 6) joint positions [rad, rad, m, rad, rad, rad].
+        tip_offset_m: distance of the tip from the wrist-yaw axis along the tip's z [m].
 
     Returns:
         (..., 7, 4, 4) homogeneous transforms T_base_i for i = 1..6, then T_base_tip.
@@ -130,11 +140,12 @@ def frames(q: ArrayLike) -> FloatArray:
     out[..., 0, :, :] = links[..., 0, :, :]
     for i in range(1, N_JOINTS):
         out[..., i, :, :] = out[..., i - 1, :, :] @ links[..., i, :, :]
-    out[..., N_JOINTS, :, :] = out[..., N_JOINTS - 1, :, :] @ _T_6_TIP
+    t_6_tip = _T_6_TIP if tip_offset_m == JAW_TIP_M else _t_6_tip(tip_offset_m)
+    out[..., N_JOINTS, :, :] = out[..., N_JOINTS - 1, :, :] @ t_6_tip
     return out
 
 
-def forward(q: ArrayLike) -> FloatArray:
+def forward(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     """Forward kinematics, batched.
 
     A single (6,) configuration takes a closed-form scalar path (the same
@@ -143,13 +154,14 @@ def forward(q: ArrayLike) -> FloatArray:
 
     Args:
         q: (..., 6) joint positions.
+        tip_offset_m: tip offset along the tip's z [m] (default the jaw tip).
 
     Returns:
         (..., 4, 4) T_base_tip [m].
     """
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (N_JOINTS,):
-        return frames(q)[..., N_JOINTS, :, :]
+        return frames(q, tip_offset_m)[..., N_JOINTS, :, :]
     q1, q2, q3, q4, q5, q6 = q.tolist()
     c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
     c4, s4, c5, s5 = math.cos(q4), math.sin(q4), math.cos(q5), math.sin(q5)
@@ -166,27 +178,28 @@ def forward(q: ArrayLike) -> FloatArray:
     y6 = tuple(c6 * x5[i] - s6 * z5[i] for i in range(3))
     r = q3 + _D_SHAFT_END
     out = np.empty((4, 4))
-    # R_6_tip: x_tip = -z6, y_tip = -x6, z_tip = y6; the tip is JAW_TIP_M along y6.
+    # R_6_tip: x_tip = -z6, y_tip = -x6, z_tip = y6; the tip is tip_offset_m along y6.
     for i in range(3):
         out[i, 0] = -y5[i]
         out[i, 1] = -x6[i]
         out[i, 2] = y6[i]
-        out[i, 3] = r * z3[i] + _A5 * x5[i] + JAW_TIP_M * y6[i]
+        out[i, 3] = r * z3[i] + _A5 * x5[i] + tip_offset_m * y6[i]
     out[3] = (0.0, 0.0, 0.0, 1.0)
     return out
 
 
-def jacobian(q: ArrayLike) -> FloatArray:
+def jacobian(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     """Geometric Jacobian of the tool tip in the base frame, batched.
 
     Args:
         q: (..., 6) joint positions.
+        tip_offset_m: tip offset along the tip's z [m].
 
     Returns:
         (..., 6, 6) J with ``[v; omega] = J @ qdot``: rows 0-2 the tip's linear
         velocity [m/s], rows 3-5 its angular velocity [rad/s], both in the base frame.
     """
-    f = frames(q)
+    f = frames(q, tip_offset_m)
     z = f[..., :N_JOINTS, :3, 2]  # joint axes z_i
     p = f[..., :N_JOINTS, :3, 3]  # axis origins
     p_tip = f[..., N_JOINTS, None, :3, 3]
@@ -203,7 +216,8 @@ _I3 = np.eye(3)
 _TWO_PI = 2 * math.pi
 
 
-def inverse_unclamped(T_base_tip: FloatArray, q4_ref: float = 0.0) -> FloatArray | None:
+def inverse_unclamped(T_base_tip: FloatArray, q4_ref: float = 0.0,
+                      tip_offset_m: float = JAW_TIP_M) -> FloatArray | None:
     """Closed-form inverse kinematics through the RCM, without limits.
 
     The jaw tip and the tip orientation give the wrist-yaw axis point p6; the
@@ -220,6 +234,7 @@ def inverse_unclamped(T_base_tip: FloatArray, q4_ref: float = 0.0) -> FloatArray
         T_base_tip: (4, 4) finite target pose [m] with a proper rotation.
         q4_ref: roll [rad] whose nearest 2*pi turn is chosen (dVRK: "closest
             solution mod 2 pi"), kept within the roll limits.
+        tip_offset_m: tip offset along the tip's z [m] that ``T_base_tip`` uses.
 
     Returns:
         (6,) joints, or None when the target is degenerate (on the RCM, or a
@@ -228,7 +243,8 @@ def inverse_unclamped(T_base_tip: FloatArray, q4_ref: float = 0.0) -> FloatArray
     (r00, _, r02, px), (r10, _, r12, py), (r20, _, r22, pz), _ = T_base_tip.tolist()
     # R_6_tip gives z6 = -x_tip and y6 = z_tip.
     z6x, z6y, z6z = -r00, -r10, -r20
-    p6x, p6y, p6z = px - JAW_TIP_M * r02, py - JAW_TIP_M * r12, pz - JAW_TIP_M * r22
+    off = tip_offset_m
+    p6x, p6y, p6z = px - off * r02, py - off * r12, pz - off * r22
     h = p6x * z6x + p6y * z6y + p6z * z6z
     vx, vy, vz = p6x - h * z6x, p6y - h * z6y, p6z - h * z6z
     nv = math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -277,16 +293,24 @@ class PSMKinematics:
         safe_distance_m: minimum distance from the RCM to the end of the shaft for
             every command (dVRK ``SafeDistanceFromRCM``, 45 mm).
         q_home: (6,) a reachable configuration, tool pointing down, 10 cm inserted.
+        tip_offset_m: where the tool tip is, along the tip frame's z from the
+            wrist-yaw axis [m]: the jaw tip, 10.2 mm (cosurg's convention, the
+            default); 0 is the dVRK's ``measured_cp`` convention for this tool.
+            The simulated backends use the default.
     """
 
     safe_distance_m: float = SAFE_DISTANCE_M
     q_home: tuple[float, ...] = (0.0, 0.0, 0.10, 0.0, 0.0, 0.0)
+    tip_offset_m: float = JAW_TIP_M
     _cmd_lo: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.safe_distance_m < _Q_HI[2] + _D_SHAFT_END):
             raise RobotError(f"safe_distance_m: expected in [0, {_Q_HI[2] + _D_SHAFT_END}) m,"
                              f" got {self.safe_distance_m}")
+        if not (isinstance(self.tip_offset_m, int | float)
+                and 0.0 <= self.tip_offset_m <= 0.05):
+            raise RobotError(f"tip_offset_m: expected in [0, 0.05] m, got {self.tip_offset_m!r}")
         lo = _Q_LO.copy()
         lo[2] = max(lo[2], self.safe_distance_m - _D_SHAFT_END)
         object.__setattr__(self, "_cmd_lo", lo)
@@ -316,11 +340,11 @@ class PSMKinematics:
 
     def forward(self, q: ArrayLike) -> FloatArray:
         """T_base_tip (4, 4) [m] for joints q (6,), or (..., 4, 4) for (..., 6)."""
-        return forward(_check_q(q))
+        return forward(_check_q(q), self.tip_offset_m)
 
     def jacobian(self, q: ArrayLike) -> FloatArray:
         """Geometric tip Jacobian (6, 6), rows [v; omega] in the base frame."""
-        return jacobian(_check_q(q))
+        return jacobian(_check_q(q), self.tip_offset_m)
 
     def inverse(self, T_base_tip: ArrayLike, q_ref: ArrayLike | None = None) -> FloatArray:
         """Joints (6,) for a tip pose (4, 4), clamped to the command limits.
@@ -359,7 +383,7 @@ class PSMKinematics:
         R = T[:3, :3]
         if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
             return IKResult(q_ref_arr, True, "target rotation is not a rotation: kept current")
-        q = inverse_unclamped(T, float(q_ref_arr[3]))
+        q = inverse_unclamped(T, float(q_ref_arr[3]), self.tip_offset_m)
         if q is None:
             return IKResult(q_ref_arr, True, "degenerate target (on the RCM): kept current")
         return self.clamp(q, T)
@@ -380,7 +404,8 @@ class PSMKinematics:
             if q[2] < self._cmd_lo[2]:
                 names += f" (insertion below the {self.safe_distance_m * 1e3:g} mm safe distance)"
             return IKResult(qc, True, f"joint limits: {names}")
-        if T_target is not None and np.abs(forward(qc) - T_target).max() > _POSE_TOL:
+        if (T_target is not None
+                and np.abs(forward(qc, self.tip_offset_m) - T_target).max() > _POSE_TOL):
             return IKResult(qc, True, "pose not reachable with the wrist solution in limits")
         return IKResult(qc, False, "")
 

@@ -16,7 +16,13 @@ from cosurg.robot.base import RobotBackend
 _REGISTRY: dict[str, str | Callable[..., RobotBackend]] = {
     "kinematic": "cosurg.robot.kinematic:KinematicPSM",
     "mujoco": "cosurg.robot.mujoco_backend:MujocoPSM",
+    # CRTK arms over ROS (a dVRK, or `cosurg serve-crtk`): not simulators, need a live arm.
+    "crtk-ros1": "cosurg.robot.crtk.ros1:CrtkRos1PSM",
+    "crtk-ros2": "cosurg.robot.crtk.ros2:CrtkRos2PSM",
 }
+
+#: Backends that simulate the arm in-process (the others talk to a real or served arm).
+SIMULATED_ROBOTS = ("kinematic", "mujoco")
 
 
 def register_robot(name: str, factory: str | Callable[..., RobotBackend]) -> None:
@@ -35,8 +41,10 @@ def make_robot(name: str = "kinematic", **kwargs: Any) -> RobotBackend:
     """Create a robot backend by name.
 
     Args:
-        name: a name from :func:`registered_robots` ("kinematic" or "mujoco").
-        **kwargs: passed to the backend (e.g. ``q0=``, ``kinematics=``).
+        name: a name from :func:`registered_robots` ("kinematic", "mujoco",
+            "crtk-ros1", "crtk-ros2").
+        **kwargs: passed to the backend (e.g. ``q0=``, ``kinematics=``; for the
+            CRTK arms ``namespace="PSM1"``, ``enable=``).
 
     Raises:
         RobotError: unknown name, or the backend's package is not installed.
@@ -52,7 +60,8 @@ def make_robot(name: str = "kinematic", **kwargs: Any) -> RobotBackend:
             module = importlib.import_module(module_name)
         except ImportError as err:
             raise RobotError(f"robot backend {name!r} is unavailable: {err} "
-                             f"(for mujoco: pip install 'cosurg[mujoco]')") from err
+                             f"(for mujoco: pip install 'cosurg[mujoco]'; for crtk-ros1: "
+                             f"make ros; for crtk-ros2: the cosurg[ros2] extra)") from err
         factory = getattr(module, attr)
     backend = factory(**kwargs)
     return backend

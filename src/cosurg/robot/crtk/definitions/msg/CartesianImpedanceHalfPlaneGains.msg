@@ -1,0 +1,5 @@
+# Gains of one half plane of a CRTK Cartesian impedance.
+geometry_msgs/Vector3 p
+geometry_msgs/Vector3 d
+geometry_msgs/Vector3 bias
+geometry_msgs/Vector3 deadband

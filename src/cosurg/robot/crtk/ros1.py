@@ -1,0 +1,141 @@
+"""ROS 1 (Debian's rospy) transport, and the ``crtk-ros1`` robot backend.
+
+Imported only when used: ``make_robot("crtk-ros1", namespace="PSM1")``. Needs
+``make ros`` (Debian's ROS 1 packages reachable from the venv, ``crtk_msgs``
+generated). Binds 127.0.0.1 unless ``ROS_IP``/``ROS_HOSTNAME`` say otherwise;
+the master is ``ROS_MASTER_URI``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from cosurg.errors import RobotError
+from cosurg.robot.crtk.client import CRTKArm
+from cosurg.robot.psm import PSMKinematics
+
+_DEBIAN = "/usr/lib/python3/dist-packages"
+_init_lock = threading.Lock()
+
+
+def _import_ros1() -> Any:
+    os.environ.setdefault("ROS_IP", "127.0.0.1")
+    os.environ.setdefault("ROS_HOSTNAME", "127.0.0.1")
+    if _DEBIAN not in sys.path:
+        sys.path.append(_DEBIAN)
+    try:
+        import rospy
+    except ImportError as err:
+        raise RobotError(f"ROS 1 is not available ({err}): run 'make ros' (Debian python3-rospy "
+                         "and a .pth file reaching /usr/lib/python3/dist-packages)") from err
+    from cosurg.robot.crtk.msggen import ensure_crtk_msgs
+
+    ensure_crtk_msgs()
+    return rospy
+
+
+class Ros1Transport:
+    """A rospy node (one per process, shared) with this object's topics.
+
+    Args:
+        node_name: the node's name (made unique with a suffix).
+    """
+
+    def __init__(self, node_name: str = "cosurg") -> None:
+        rospy = self._rospy = _import_ros1()
+        import crtk_msgs.msg as crtk
+        from geometry_msgs.msg import PoseStamped, TwistStamped
+        from sensor_msgs.msg import JointState
+
+        self._cls = {"pose": PoseStamped, "joints": JointState, "twist": TwistStamped,
+                     "state": crtk.OperatingState, "string": crtk.StringStamped}
+        with _init_lock:
+            if not rospy.core.is_initialized():
+                try:
+                    rospy.init_node(node_name, anonymous=True, disable_signals=True)
+                except Exception as err:
+                    raise RobotError(f"ROS 1: cannot start a node ({err}); is a master running"
+                                     f" at {os.environ.get('ROS_MASTER_URI')}?") from err
+        self._topics: list[Any] = []
+
+    def now(self) -> float:
+        return float(self._rospy.get_time())
+
+    def publisher(self, topic: str, kind: str, latched: bool = False) -> Callable[..., None]:
+        rospy = self._rospy
+        cls = self._cls[kind]
+        pub = rospy.Publisher(topic, cls, queue_size=10, latch=latched, tcp_nodelay=True)
+        self._topics.append(pub)
+        Time = rospy.Time
+
+        def publish(stamp: float, *p: Any) -> None:
+            m = cls()
+            m.header.stamp = Time.from_sec(stamp)
+            if kind == "pose":
+                v = p[0].tolist()
+                pos, ori = m.pose.position, m.pose.orientation
+                pos.x, pos.y, pos.z, ori.x, ori.y, ori.z, ori.w = v
+            elif kind == "joints":
+                m.name = list(p[0])
+                m.position = np.asarray(p[1], float).tolist()
+                if len(p) > 2:
+                    m.velocity = np.asarray(p[2], float).tolist()
+            elif kind == "twist":
+                v = p[0].tolist()
+                lin, ang = m.twist.linear, m.twist.angular
+                lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = v
+            elif kind == "state":
+                m.state, m.is_homed, m.is_busy = str(p[0]), bool(p[1]), bool(p[2])
+            else:
+                m.string = str(p[0])
+            if not pub.impl or pub.impl.closed:
+                return
+            pub.publish(m)
+
+        return publish
+
+    def subscribe(self, topic: str, kind: str, callback: Callable[..., Any]) -> None:
+        def cb(m: Any) -> None:
+            stamp = m.header.stamp.to_sec()
+            if kind == "pose":
+                a, o = m.pose.position, m.pose.orientation
+                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]))
+            elif kind == "joints":
+                callback(stamp, tuple(m.name), np.array(m.position, float),
+                         np.array(m.velocity, float))
+            elif kind == "twist":
+                a, o = m.twist.linear, m.twist.angular
+                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z]))
+            elif kind == "state":
+                callback(stamp, m.state, m.is_homed, m.is_busy)
+            else:
+                callback(stamp, m.string)
+
+        sub = self._rospy.Subscriber(topic, self._cls[kind], cb, queue_size=10, tcp_nodelay=True)
+        self._topics.append(sub)
+
+    def close(self) -> None:
+        for t in self._topics:
+            t.unregister()
+        self._topics.clear()
+
+
+class CrtkRos1PSM(CRTKArm):
+    """A CRTK arm (a dVRK PSM, or ``cosurg serve-crtk --ros 1``) over ROS 1.
+
+    Args:
+        namespace: the arm's namespace (``PSM1``, ``PSM2``, ...).
+        kinematics, q0, **options: see :class:`~cosurg.robot.crtk.client.CRTKArm`.
+    """
+
+    name = "crtk-ros1"
+
+    def __init__(self, namespace: str = "PSM1", kinematics: PSMKinematics | None = None,
+                 q0: Any = None, **options: Any) -> None:
+        super().__init__(Ros1Transport("cosurg_client"), namespace, kinematics, q0, **options)

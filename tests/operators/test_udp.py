@@ -102,10 +102,11 @@ def source():
 
 
 def burst(src: UDPSource, datagrams: list[bytes]) -> dict[str, int]:
+    before = src.counters()["received"]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         for d in datagrams:
             tx.sendto(d, ("127.0.0.1", src.port))
-    return wait_received(src, len(datagrams))
+    return wait_received(src, before + len(datagrams))
 
 
 def sample_matches(s, d: bytes) -> bool:

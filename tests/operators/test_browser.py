@@ -112,8 +112,7 @@ def test_bad_pushes_are_counted_and_ignored_and_buttons_are_one_sample_pulses():
     assert not src.push([math.nan, 0.0, 0.0], 0.01)
     assert not src.push([0.0, 2e4, 0.0], 0.02)
     assert at(src, clock, 1.0).position_mm.tolist() == [1.0, 1.0, 1.0]
-    assert src.counters() == {"received": 3, "accepted": 1, "non_finite": 1,
-                              "out_of_range": 1}
+    assert src.counters() == {"received": 3, "accepted": 1, "non_finite": 1, "out_of_range": 1}
     src.press_start()
     assert [at(src, clock, 1.0).start for _ in range(3)] == [True, False, False]
     src.press_estop()

@@ -53,8 +53,9 @@ class FakeSource:
         self.opened = 0
 
     def send(self, pos, engaged=True, start=False, estop=False) -> None:
-        self.sample = make_sample(pos, self.clock.t, engaged=engaged, start=start, estop=estop,
-                                  seq=self.seq)
+        self.sample = make_sample(
+            pos, self.clock.t, engaged=engaged, start=start, estop=estop, seq=self.seq
+        )
         self.seq += 1
 
     def open(self) -> None:
@@ -300,8 +301,10 @@ def test_a_stopped_udp_stream_holds_within_30_ms_and_a_re_clutch_resumes_without
         assert not any(r[1] for r in streaming), "held while the stream was running"
         held_at = next(r for r in log if r[2] == "dropout")
         detection_ms = (held_at[0] - t_last_recv) * 1e3
-        print(f"\ndropout detected {detection_ms:.1f} ms after the last sample was received "
-              f"(timeout 30 ms, loop period 1 ms)")
+        print(
+            f"\ndropout detected {detection_ms:.1f} ms after the last sample was received "
+            f"(timeout 30 ms, loop period 1 ms)"
+        )
         # the rule fires at the first tick past 30 ms; allow 10 ms of scheduling jitter of a
         # 1 ms sleep loop on a shared machine (typically 30.1-30.9 ms here)
         assert 30.0 <= detection_ms <= 30.0 + 10.0

@@ -21,12 +21,24 @@ from cosurg.operators.rate_control import RateControlSource, rate_step, rate_vel
 from cosurg.operators.spacemouse import PyspacemouseReader, SpaceMouseSource
 
 
-@pytest.mark.parametrize(("d", "v"), [
-    (0.0, 0.0), (0.1, 0.0), (-0.1, 0.0), (0.05, 0.0),
-    (0.55, 50.0), (-0.55, -50.0), (1.0, 100.0), (-1.0, -100.0),
-    (3.0, 100.0), (-7.0, -100.0), (math.nan, 0.0), (math.inf, 0.0),
-    (0.19, 10.0),
-])
+@pytest.mark.parametrize(
+    ("d", "v"),
+    [
+        (0.0, 0.0),
+        (0.1, 0.0),
+        (-0.1, 0.0),
+        (0.05, 0.0),
+        (0.55, 50.0),
+        (-0.55, -50.0),
+        (1.0, 100.0),
+        (-1.0, -100.0),
+        (3.0, 100.0),
+        (-7.0, -100.0),
+        (math.nan, 0.0),
+        (math.inf, 0.0),
+        (0.19, 10.0),
+    ],
+)
 def test_rate_velocity_dead_band_and_scaling(d, v):
     assert rate_velocity(d, 100.0, 0.1) == pytest.approx(v, abs=1e-12)
 
@@ -36,16 +48,21 @@ def test_rate_step_integrates_exactly():
     assert p == pytest.approx((2.0, 1.5, 3.0), abs=1e-12)
     # zero dead band: v = 40 * d
     assert rate_step((0.0, 0.0, 0.0), (0.5, -0.25, 1.0), 0.5, 40.0, 0.0, 1.0) == pytest.approx(
-        (10.0, -5.0, 20.0), abs=1e-12)
+        (10.0, -5.0, 20.0), abs=1e-12
+    )
 
 
 def test_rate_step_clips_the_step_and_the_position():
-    assert rate_step((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 1.0, 100.0, 0.1, 0.05) == \
-        pytest.approx((5.0, 5.0, 5.0))
+    assert rate_step((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), 1.0, 100.0, 0.1, 0.05) == pytest.approx(
+        (5.0, 5.0, 5.0)
+    )
     assert rate_step((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), -0.2) == (0.0, 0.0, 0.0)
     assert rate_step((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), math.nan) == (0.0, 0.0, 0.0)
-    assert rate_step((9_999.0, -9_999.0, 0.0), (1.0, -1.0, 0.0), 0.05, 100.0, 0.1) == \
-        (10_000.0, -10_000.0, 0.0)
+    assert rate_step((9_999.0, -9_999.0, 0.0), (1.0, -1.0, 0.0), 0.05, 100.0, 0.1) == (
+        10_000.0,
+        -10_000.0,
+        0.0,
+    )
 
 
 class ScriptedReader:
@@ -79,8 +96,9 @@ def test_the_poll_thread_integrates_the_deflection_over_real_time():
     src.close()
     dt = b.t_recv_s - a.t_recv_s
     assert 0.15 < dt < 0.3
-    np.testing.assert_allclose(b.position_mm - a.position_mm, [100.0 * dt, 0.0, -50.0 * dt],
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        b.position_mm - a.position_mm, [100.0 * dt, 0.0, -50.0 * dt], atol=1e-9
+    )
     assert b.seq > a.seq and reader.closed
     c = src.counters()
     assert c["received"] == c["accepted"] > 0 and c["read_errors"] == 0
@@ -184,9 +202,11 @@ def test_spacemouse_poll_drains_queued_reports_and_maps_buttons():
     """Fake HID device: the newest of the queued states is used."""
     r = object.__new__(PyspacemouseReader)
     from cosurg.operators.spacemouse import SpaceMouseMapping
+
     r.mapping = SpaceMouseMapping()
-    r._dev = FakeSpaceMouse([State(0, 0, 0, 0, [0, 0]), State(1, 0.1, 0, 0, [0, 0]),
-                             State(2, 0.2, -0.3, 0.4, [1, 0])])
+    r._dev = FakeSpaceMouse(
+        [State(0, 0, 0, 0, [0, 0]), State(1, 0.1, 0, 0, [0, 0]), State(2, 0.2, -0.3, 0.4, [1, 0])]
+    )
     defl, engaged, start, estop = r.poll()
     assert defl == pytest.approx((0.2, -0.3, 0.4)) and engaged and start and not estop
     r._dev = FakeSpaceMouse([State(3, 0, 0, 0, [0, 1])])

@@ -37,7 +37,10 @@ def test_playback_follows_the_file_time_and_interpolates(tmp_path):
     src.open()
     src.open()  # idempotent: does not restart
     expected = {  # clock offset after open -> position (rows at file t 2.0, 2.5, 3.5)
-        0.0: [0, 0, 0], 0.25: [5, -2, 0.5], 0.5: [10, -4, 1], 1.0: [10, 1, 1],
+        0.0: [0, 0, 0],
+        0.25: [5, -2, 0.5],
+        0.5: [10, -4, 1],
+        1.0: [10, 1, 1],
         1.49: [10, 5.9, 1],
     }
     for dt, p in expected.items():
@@ -74,7 +77,8 @@ def test_the_end_of_a_replay_is_a_dropout(tmp_path):
 def test_real_time_playback_matches_the_file(tmp_path):
     t = np.arange(0.0, 0.5, 0.01)
     x = 100.0 * t
-    write(tmp_path, "t,x,y,z\n" + "".join(f"{a:.2f},{b:.6f},1,2\n" for a, b in zip(t, x, strict=True)))
+    rows = "".join(f"{a:.2f},{b:.6f},1,2\n" for a, b in zip(t, x, strict=True))
+    write(tmp_path, "t,x,y,z\n" + rows)
     src = ReplaySource(tmp_path / "hand.csv")
     t0 = time.monotonic()
     src.open()
@@ -89,16 +93,19 @@ def test_real_time_playback_matches_the_file(tmp_path):
     assert src.latest().position_mm.tolist() == [49.0, 1.0, 2.0]
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("", "empty file"),
-    ("x,y,z,t\n0,0,0,0\n1,0,0,0\n", r"row 1 \(header\)"),
-    ("t,x,y,z\n0,0,0,0\n", "1 sample row"),
-    ("t,x,y,z\n0,0,0,0\n1,0,abc,0\n", r"row 3, field 'y': 'abc' is not a number"),
-    ("t,x,y,z\n0,0,0,0\n1,0,0,nan\n", r"row 3, field 'z': value nan is not finite"),
-    ("t,x,y,z\n0,0,0,0\n0,0,0,1\n", r"row 3, field 't': time 0.0 does not increase"),
-    ("t,x,y,z\n0,0,0,0\n1,10000.5,0,0\n", r"row 3, field 'x': 10000.5 mm is beyond"),
-    ("t,x,y,z\n0,0,0,0\n1,0,0\n", r"row 3: 3 fields"),
-])
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "empty file"),
+        ("x,y,z,t\n0,0,0,0\n1,0,0,0\n", r"row 1 \(header\)"),
+        ("t,x,y,z\n0,0,0,0\n", "1 sample row"),
+        ("t,x,y,z\n0,0,0,0\n1,0,abc,0\n", r"row 3, field 'y': 'abc' is not a number"),
+        ("t,x,y,z\n0,0,0,0\n1,0,0,nan\n", r"row 3, field 'z': value nan is not finite"),
+        ("t,x,y,z\n0,0,0,0\n0,0,0,1\n", r"row 3, field 't': time 0.0 does not increase"),
+        ("t,x,y,z\n0,0,0,0\n1,10000.5,0,0\n", r"row 3, field 'x': 10000.5 mm is beyond"),
+        ("t,x,y,z\n0,0,0,0\n1,0,0\n", r"row 3: 3 fields"),
+    ],
+)
 def test_bad_files_name_the_row_and_field(tmp_path, text, match):
     p = write(tmp_path, text)
     with pytest.raises(DataError, match=match) as exc:

@@ -41,7 +41,7 @@ def oracle_fields(d: bytes) -> str:
         return "bad_version"
     if d[5] & 0b1111_1000:
         return "bad_flags"
-    xyz = [struct.unpack("<d", d[18 + 8 * i: 26 + 8 * i])[0] for i in range(3)]
+    xyz = [struct.unpack("<d", d[18 + 8 * i : 26 + 8 * i])[0] for i in range(3)]
     if any(math.isnan(v) or math.isinf(v) for v in xyz):
         return "non_finite"
     if any(v > 10_000.0 or v < -10_000.0 for v in xyz):
@@ -110,18 +110,23 @@ def burst(src: UDPSource, datagrams: list[bytes]) -> dict[str, int]:
 
 
 def sample_matches(s, d: bytes) -> bool:
-    xyz = [struct.unpack("<d", d[18 + 8 * i: 26 + 8 * i])[0] for i in range(3)]
-    return (s.seq == oracle_seq(d) and s.position_mm.tolist() == xyz
-            and s.engaged == bool(d[5] & 1) and s.start == bool(d[5] & 2)
-            and s.estop == bool(d[5] & 4))
+    xyz = [struct.unpack("<d", d[18 + 8 * i : 26 + 8 * i])[0] for i in range(3)]
+    return (
+        s.seq == oracle_seq(d)
+        and s.position_mm.tolist() == xyz
+        and s.engaged == bool(d[5] & 1)
+        and s.start == bool(d[5] & 2)
+        and s.estop == bool(d[5] & 4)
+    )
 
 
 # -- pure parts ---------------------------------------------------------------------------
 
 
 def test_pack_sample_is_the_issue_layout():
-    d = pack_sample([1.5, -2.0, 3.25], 0x01020304, t_device_s=7.5, engaged=True, start=False,
-                    estop=True)
+    d = pack_sample(
+        [1.5, -2.0, 3.25], 0x01020304, t_device_s=7.5, engaged=True, start=False, estop=True
+    )
     assert len(d) == 42
     assert d[:4] == b"CSRG" and d[4] == 1 and d[5] == 0b101
     assert d[6:10] == bytes([4, 3, 2, 1])
@@ -271,11 +276,13 @@ valid_datagram = st.builds(
     lambda xyz, seq, flags, t: pack_sample(xyz, seq, flags=flags, t_device_s=t),
     st.lists(st.floats(-10_000.0, 10_000.0), min_size=3, max_size=3),
     st.sampled_from([0, 1, 2, 5, 999, 2**31, 2**32 - 1]),
-    st.integers(0, 7), st.floats(allow_nan=True, allow_infinity=True))
+    st.integers(0, 7),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 
 
 def mutated(d: bytes, pos: int, byte: int) -> bytes:
-    return d[:pos % 42] + bytes([byte]) + d[pos % 42 + 1:]
+    return d[: pos % 42] + bytes([byte]) + d[pos % 42 + 1 :]
 
 
 datagram = st.one_of(
@@ -283,8 +290,9 @@ datagram = st.one_of(
     st.binary(min_size=42, max_size=42),
     valid_datagram,
     st.builds(mutated, valid_datagram, st.integers(0, 41), st.integers(0, 255)),
-    st.builds(lambda d, b: b"CSRG\x01" + b[:37], valid_datagram,
-              st.binary(min_size=37, max_size=37)),
+    st.builds(
+        lambda d, b: b"CSRG\x01" + b[:37], valid_datagram, st.binary(min_size=37, max_size=37)
+    ),
 )
 
 
@@ -319,8 +327,7 @@ def test_fuzzed_stream_read_while_it_arrives_never_returns_a_bad_sample(dgs, rnd
         valid_seqs = {}
         last = None
         for d in dgs:  # which datagrams are valid in stream order (as the oracle says)
-            if oracle_fields(d) == "ok" and (last is None
-                                             or signed_diff(oracle_seq(d), last) > 0):
+            if oracle_fields(d) == "ok" and (last is None or signed_diff(oracle_seq(d), last) > 0):
                 last = oracle_seq(d)
                 valid_seqs[last] = d
         seen = []

@@ -47,8 +47,14 @@ class BrowserSource:
 
     has_clutch = False
 
-    def __init__(self, *, min_interval_s: float = 0.005, max_interval_s: float = 0.1,
-                 clock: Callable[[], float] = time.monotonic, name: str = "browser") -> None:
+    def __init__(
+        self,
+        *,
+        min_interval_s: float = 0.005,
+        max_interval_s: float = 0.1,
+        clock: Callable[[], float] = time.monotonic,
+        name: str = "browser",
+    ) -> None:
         self.name = name
         self.min_interval_s = float(min_interval_s)
         self.max_interval_s = float(max_interval_s)
@@ -117,8 +123,11 @@ class BrowserSource:
         dt = min(max(self._t1 - self._t0, self.min_interval_s), self.max_interval_s)
         a = min(max((t - self._t1) / dt, 0.0), 1.0)
         p0, p1 = self._p0, self._p1
-        return (p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]),
-                p0[2] + a * (p1[2] - p0[2]))
+        return (
+            p0[0] + a * (p1[0] - p0[0]),
+            p0[1] + a * (p1[1] - p0[1]),
+            p0[2] + a * (p1[2] - p0[2]),
+        )
 
     def latest(self) -> RawSample | None:
         """The interpolated gizmo position now while connected; frozen once disconnected."""
@@ -129,8 +138,9 @@ class BrowserSource:
                 if self._last is None:
                     p = np.array(self._p1)
                     p.flags.writeable = False
-                    self._last = RawSample(p, math.nan, self._t1, True, False, False,
-                                           self._n_events - 1)
+                    self._last = RawSample(
+                        p, math.nan, self._t1, True, False, False, self._n_events - 1
+                    )
                 return self._last
             now = self._clock()
             p = np.array(self._position_at(now))

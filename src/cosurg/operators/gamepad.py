@@ -69,8 +69,9 @@ class PygameGamepadReader:
         try:
             import pygame
         except ImportError:
-            raise DeviceError("gamepad: pygame is not installed; "
-                              "pip install 'cosurg[devices]'") from None
+            raise DeviceError(
+                "gamepad: pygame is not installed; pip install 'cosurg[devices]'"
+            ) from None
         self._pg: Any = pygame
         self.mapping = mapping if mapping is not None else GamepadMapping()
         pygame.display.init()  # the event pump needs the (dummy) video subsystem
@@ -78,23 +79,28 @@ class PygameGamepadReader:
         n = pygame.joystick.get_count()
         if n == 0:
             self.close()
-            raise DeviceError("gamepad: no gamepad found (pygame sees 0 joysticks); "
-                              "connect one or choose another --device")
+            raise DeviceError(
+                "gamepad: no gamepad found (pygame sees 0 joysticks); "
+                "connect one or choose another --device"
+            )
         if not 0 <= index < n:
             self.close()
-            raise DeviceError(f"gamepad: no gamepad number {index}; pygame sees {n} "
-                              f"(0..{n - 1})")
+            raise DeviceError(f"gamepad: no gamepad number {index}; pygame sees {n} (0..{n - 1})")
         js = pygame.joystick.Joystick(index)
         js.init()
         m = self.mapping
-        need_axes, need_buttons = max(m.axes) + 1, 1 + max(
-            m.engage_button, m.start_button, m.estop_button)
+        need_axes, need_buttons = (
+            max(m.axes) + 1,
+            1 + max(m.engage_button, m.start_button, m.estop_button),
+        )
         if js.get_numaxes() < need_axes or js.get_numbuttons() < need_buttons:
             name = js.get_name()
             self.close()
-            raise DeviceError(f"gamepad: {name!r} has {js.get_numaxes()} axes and "
-                              f"{js.get_numbuttons()} buttons; the mapping needs "
-                              f"{need_axes} and {need_buttons}")
+            raise DeviceError(
+                f"gamepad: {name!r} has {js.get_numaxes()} axes and "
+                f"{js.get_numbuttons()} buttons; the mapping needs "
+                f"{need_axes} and {need_buttons}"
+            )
         self._js = js
         self.device_name = js.get_name()
 
@@ -102,8 +108,12 @@ class PygameGamepadReader:
         self._pg.event.pump()
         js, m = self._js, self.mapping
         d = tuple(s * float(js.get_axis(a)) for a, s in zip(m.axes, m.signs, strict=True))
-        return ((d[0], d[1], d[2]), bool(js.get_button(m.engage_button)),
-                bool(js.get_button(m.start_button)), bool(js.get_button(m.estop_button)))
+        return (
+            (d[0], d[1], d[2]),
+            bool(js.get_button(m.engage_button)),
+            bool(js.get_button(m.start_button)),
+            bool(js.get_button(m.estop_button)),
+        )
 
     def close(self) -> None:
         self._pg.joystick.quit()
@@ -122,10 +132,23 @@ class GamepadSource(RateControlSource):
         reader_factory: makes the reader (tests pass a fake; default pygame).
     """
 
-    def __init__(self, index: int = 0, *, mapping: GamepadMapping | None = None,
-                 max_speed_mm_s: float = DEFAULT_MAX_SPEED_MM_S,
-                 dead_band: float = DEFAULT_DEAD_BAND, poll_hz: float = 250.0,
-                 reader_factory: Any = None, name: str = "gamepad") -> None:
+    def __init__(
+        self,
+        index: int = 0,
+        *,
+        mapping: GamepadMapping | None = None,
+        max_speed_mm_s: float = DEFAULT_MAX_SPEED_MM_S,
+        dead_band: float = DEFAULT_DEAD_BAND,
+        poll_hz: float = 250.0,
+        reader_factory: Any = None,
+        name: str = "gamepad",
+    ) -> None:
         factory = reader_factory or (lambda: PygameGamepadReader(index, mapping))
-        super().__init__(factory, has_clutch=True, poll_hz=poll_hz,
-                         max_speed_mm_s=max_speed_mm_s, dead_band=dead_band, name=name)
+        super().__init__(
+            factory,
+            has_clutch=True,
+            poll_hz=poll_hz,
+            max_speed_mm_s=max_speed_mm_s,
+            dead_band=dead_band,
+            name=name,
+        )

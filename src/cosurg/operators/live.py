@@ -127,16 +127,23 @@ def make_sample(
     """A :class:`RawSample` with a fresh read-only float64 copy of ``position_mm`` (3,)."""
     p = np.array(position_mm, dtype=np.float64).reshape(3)
     p.flags.writeable = False
-    return RawSample(p, float(t_device_s), float(t_recv_s), bool(engaged), bool(start),
-                     bool(estop), int(seq))
+    return RawSample(
+        p, float(t_device_s), float(t_recv_s), bool(engaged), bool(start), bool(estop), int(seq)
+    )
 
 
 def sample_is_valid(s: RawSample) -> bool:
     """True if the handle position is finite and within ``MAX_COORD_MM`` on every axis."""
     p = s.position_mm
     x, y, z = float(p[0]), float(p[1]), float(p[2])
-    return (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-            and abs(x) <= MAX_COORD_MM and abs(y) <= MAX_COORD_MM and abs(z) <= MAX_COORD_MM)
+    return (
+        math.isfinite(x)
+        and math.isfinite(y)
+        and math.isfinite(z)
+        and abs(x) <= MAX_COORD_MM
+        and abs(y) <= MAX_COORD_MM
+        and abs(z) <= MAX_COORD_MM
+    )
 
 
 @runtime_checkable
@@ -208,13 +215,21 @@ def check_device_source(src: object, *, wait_s: float = 2.0) -> None:
             src.latest()
         per_call_s = (time.perf_counter() - t0) / 100
         if per_call_s > 1e-3:
-            raise ConfigError(f"{who}: latest() takes {per_call_s * 1e6:.0f} us; "
-                              "it must not block the control loop")
+            raise ConfigError(
+                f"{who}: latest() takes {per_call_s * 1e6:.0f} us; "
+                "it must not block the control loop"
+            )
         c = src.counters()
-        if not (isinstance(c, dict) and "received" in c and "accepted" in c
-                and all(isinstance(v, int) for v in c.values())):
-            raise ConfigError(f"{who}: counters() must be a dict of ints with 'received' "
-                              f"and 'accepted', got {c!r}")
+        if not (
+            isinstance(c, dict)
+            and "received" in c
+            and "accepted" in c
+            and all(isinstance(v, int) for v in c.values())
+        ):
+            raise ConfigError(
+                f"{who}: counters() must be a dict of ints with 'received' "
+                f"and 'accepted', got {c!r}"
+            )
         rejected = sum(v for k, v in c.items() if k not in _INFO_COUNTERS)
         if c["received"] != c["accepted"] + rejected:
             raise ConfigError(f"{who}: counters do not add up: {c}")
@@ -254,8 +269,7 @@ class LiveStatus:
         self.seq = -1
 
     def __repr__(self) -> str:
-        return ("LiveStatus(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__)
-                + ")")
+        return "LiveStatus(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__) + ")"
 
 
 class LiveInput:
@@ -276,8 +290,9 @@ class LiveInput:
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not (math.isfinite(timeout_s) and timeout_s > 0.0):
-            raise ConfigError(f"live input timeout_s: expected a finite value > 0 s, "
-                              f"got {timeout_s}")
+            raise ConfigError(
+                f"live input timeout_s: expected a finite value > 0 s, got {timeout_s}"
+            )
         self.source = source
         self.name = getattr(source, "name", type(source).__name__)
         self.timeout_s = float(timeout_s)
@@ -327,8 +342,9 @@ class LiveInput:
         """
         start = np.asarray(start_mm, dtype=np.float64)
         if start.shape != (3,) or not np.all(np.isfinite(start)):
-            raise ConfigError(f"live input start_mm: expected a finite (3,) position [mm], "
-                              f"got {start_mm!r}")
+            raise ConfigError(
+                f"live input start_mm: expected a finite (3,) position [mm], got {start_mm!r}"
+            )
         self.open()
         self._hand[:] = start
         self._estop = False
@@ -429,10 +445,12 @@ def make_device_source(spec: str, **kw: Any) -> DeviceSource:
         if not arg:
             raise ConfigError(f"device {spec!r}: expected replay:FILE with a t,x,y,z CSV file")
         from cosurg.operators.replay import ReplaySource as cls
+
         args = (arg,)
     else:
-        raise ConfigError(f"device {spec!r}: unknown device; expected one of "
-                          f"{', '.join(DEVICE_NAMES)}")
+        raise ConfigError(
+            f"device {spec!r}: unknown device; expected one of {', '.join(DEVICE_NAMES)}"
+        )
     try:
         inspect.signature(cls).bind(*args, **kw)
     except TypeError as exc:

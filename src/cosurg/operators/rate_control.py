@@ -119,10 +119,12 @@ class RateControlSource:
         clock: Callable[[], float] = time.monotonic,
         name: str = "rate-control",
     ) -> None:
-        for what, v, ok in (("poll_hz", poll_hz, poll_hz > 0.0),
-                            ("max_speed_mm_s", max_speed_mm_s, max_speed_mm_s > 0.0),
-                            ("dead_band", dead_band, 0.0 <= dead_band < 1.0),
-                            ("max_dt_s", max_dt_s, max_dt_s > 0.0)):
+        for what, v, ok in (
+            ("poll_hz", poll_hz, poll_hz > 0.0),
+            ("max_speed_mm_s", max_speed_mm_s, max_speed_mm_s > 0.0),
+            ("dead_band", dead_band, 0.0 <= dead_band < 1.0),
+            ("max_dt_s", max_dt_s, max_dt_s > 0.0),
+        ):
             if not (math.isfinite(v) and ok):
                 raise ConfigError(f"{name} {what}: invalid value {v}")
         self.name = name
@@ -195,13 +197,15 @@ class RateControlSource:
                     self.error = f"{self.name}: device read failed ({exc})"
                     return
                 now = self._clock()
-                pos = rate_step(pos, defl, now - t_prev, self.max_speed_mm_s, self.dead_band,
-                                self.max_dt_s)
+                pos = rate_step(
+                    pos, defl, now - t_prev, self.max_speed_mm_s, self.dead_band, self.max_dt_s
+                )
                 t_prev = now
                 p = np.array(pos)
                 p.flags.writeable = False
-                self._sample = RawSample(p, math.nan, now, bool(engaged), bool(start),
-                                         bool(estop), seq)
+                self._sample = RawSample(
+                    p, math.nan, now, bool(engaged), bool(start), bool(estop), seq
+                )
                 seq += 1
                 self._counts["received"] += 1
                 self._counts["accepted"] += 1

@@ -51,8 +51,9 @@ def load_replay(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float
     except FileNotFoundError:
         raise DataError(f"{path}: no such replay file") from None
     except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not a UTF-8 text CSV (undecodable byte at offset "
-                        f"{exc.start})") from None
+        raise DataError(
+            f"{path}: not a UTF-8 text CSV (undecodable byte at offset {exc.start})"
+        ) from None
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
@@ -60,8 +61,9 @@ def load_replay(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float
         raise DataError(f"{path}: empty file; expected a header 't,x,y,z' and at least 2 rows")
     header = [c.strip() for c in numbered[0][1]]
     if header != list(FIELDS):
-        raise DataError(f"{path}: row {numbered[0][0]} (header): columns {header}; "
-                        "expected 't,x,y,z'")
+        raise DataError(
+            f"{path}: row {numbered[0][0]} (header): columns {header}; expected 't,x,y,z'"
+        )
     body = numbered[1:]
     if len(body) < 2:
         raise DataError(f"{path}: {len(body)} sample row(s); expected at least 2")
@@ -73,19 +75,23 @@ def load_replay(path: str | Path) -> tuple[NDArray[np.float64], NDArray[np.float
             try:
                 v = float(cell)
             except ValueError:
-                raise DataError(f"{path}: row {line}, field {FIELDS[j]!r}: {cell!r} is not a "
-                                "number") from None
+                raise DataError(
+                    f"{path}: row {line}, field {FIELDS[j]!r}: {cell!r} is not a number"
+                ) from None
             if not math.isfinite(v):
-                raise DataError(f"{path}: row {line}, field {FIELDS[j]!r}: value {v} is not "
-                                "finite")
+                raise DataError(f"{path}: row {line}, field {FIELDS[j]!r}: value {v} is not finite")
             if j > 0 and abs(v) > MAX_COORD_MM:
-                raise DataError(f"{path}: row {line}, field {FIELDS[j]!r}: {v} mm is beyond "
-                                f"+-{MAX_COORD_MM:.0f} mm")
+                raise DataError(
+                    f"{path}: row {line}, field {FIELDS[j]!r}: {v} mm is beyond "
+                    f"+-{MAX_COORD_MM:.0f} mm"
+                )
             values[i, j] = v
         if i > 0 and values[i, 0] <= values[i - 1, 0]:
-            raise DataError(f"{path}: row {line}, field 't': time {values[i, 0]} does not "
-                            f"increase (previous {values[i - 1, 0]}); expected strictly "
-                            "increasing time")
+            raise DataError(
+                f"{path}: row {line}, field 't': time {values[i, 0]} does not "
+                f"increase (previous {values[i - 1, 0]}); expected strictly "
+                "increasing time"
+            )
     return values[:, 0].copy(), values[:, 1:].copy()
 
 
@@ -103,8 +109,13 @@ class ReplaySource:
 
     has_clutch = False
 
-    def __init__(self, file: str | Path, *, clock: Callable[[], float] = time.monotonic,
-                 name: str | None = None) -> None:
+    def __init__(
+        self,
+        file: str | Path,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        name: str | None = None,
+    ) -> None:
         self.file = Path(file)
         self.name = name if name is not None else f"replay:{file}"
         self._t, self._p = load_replay(self.file)
@@ -153,8 +164,11 @@ class ReplaySource:
             self._k = k
             a = (tf - tl[k]) / (tl[k + 1] - tl[k])
             p0, p1 = pl[k], pl[k + 1]
-            pos = (p0[0] + a * (p1[0] - p0[0]), p0[1] + a * (p1[1] - p0[1]),
-                   p0[2] + a * (p1[2] - p0[2]))
+            pos = (
+                p0[0] + a * (p1[0] - p0[0]),
+                p0[1] + a * (p1[1] - p0[1]),
+                p0[2] + a * (p1[2] - p0[2]),
+            )
             self._last = self._sample(pos, now, k)
             return self._last
 

@@ -52,8 +52,9 @@ class PyspacemouseReader:
         try:
             import pyspacemouse
         except ImportError:
-            raise DeviceError("spacemouse: pyspacemouse is not installed; "
-                              "pip install 'cosurg[devices]'") from None
+            raise DeviceError(
+                "spacemouse: pyspacemouse is not installed; pip install 'cosurg[devices]'"
+            ) from None
         self.mapping = mapping if mapping is not None else SpaceMouseMapping()
         kw: dict[str, Any] = {}
         conv = getattr(pyspacemouse, "AxisConvention", None)
@@ -62,12 +63,15 @@ class PyspacemouseReader:
         try:
             self._dev: Any = pyspacemouse.open(**kw)
         except (RuntimeError, ValueError, OSError) as exc:
-            raise DeviceError(f"spacemouse: no SpaceMouse found ({exc}); connect one, "
-                              "install the HID API library (libhidapi-hidraw0) or choose "
-                              "another --device") from None
+            raise DeviceError(
+                f"spacemouse: no SpaceMouse found ({exc}); connect one, "
+                "install the HID API library (libhidapi-hidraw0) or choose "
+                "another --device"
+            ) from None
         if self._dev is None:
-            raise DeviceError("spacemouse: no SpaceMouse found; connect one or choose "
-                              "another --device")
+            raise DeviceError(
+                "spacemouse: no SpaceMouse found; connect one or choose another --device"
+            )
 
     def poll(self) -> tuple[tuple[float, float, float], bool, bool, bool]:
         dev = self._dev
@@ -83,9 +87,12 @@ class PyspacemouseReader:
         def pressed(i: int) -> bool:
             return i < len(b) and bool(b[i])
 
-        return ((m.signs[0] * float(state.x), m.signs[1] * float(state.y),
-                 m.signs[2] * float(state.z)),
-                True, pressed(m.start_button), pressed(m.estop_button))
+        return (
+            (m.signs[0] * float(state.x), m.signs[1] * float(state.y), m.signs[2] * float(state.z)),
+            True,
+            pressed(m.start_button),
+            pressed(m.estop_button),
+        )
 
     def close(self) -> None:
         self._dev.close()
@@ -102,10 +109,22 @@ class SpaceMouseSource(RateControlSource):
         reader_factory: makes the reader (tests pass a fake; default pyspacemouse).
     """
 
-    def __init__(self, *, mapping: SpaceMouseMapping | None = None,
-                 max_speed_mm_s: float = DEFAULT_MAX_SPEED_MM_S,
-                 dead_band: float = DEFAULT_DEAD_BAND, poll_hz: float = 250.0,
-                 reader_factory: Any = None, name: str = "spacemouse") -> None:
+    def __init__(
+        self,
+        *,
+        mapping: SpaceMouseMapping | None = None,
+        max_speed_mm_s: float = DEFAULT_MAX_SPEED_MM_S,
+        dead_band: float = DEFAULT_DEAD_BAND,
+        poll_hz: float = 250.0,
+        reader_factory: Any = None,
+        name: str = "spacemouse",
+    ) -> None:
         factory = reader_factory or (lambda: PyspacemouseReader(mapping))
-        super().__init__(factory, has_clutch=False, poll_hz=poll_hz,
-                         max_speed_mm_s=max_speed_mm_s, dead_band=dead_band, name=name)
+        super().__init__(
+            factory,
+            has_clutch=False,
+            poll_hz=poll_hz,
+            max_speed_mm_s=max_speed_mm_s,
+            dead_band=dead_band,
+            name=name,
+        )

@@ -75,8 +75,16 @@ _U32 = 1 << 32
 _HALF = 1 << 31
 DEFAULT_PORT = 9870
 
-REJECTIONS = ("bad_size", "bad_magic", "bad_version", "bad_flags", "non_finite",
-              "out_of_range", "stale_seq", "flood_dropped")
+REJECTIONS = (
+    "bad_size",
+    "bad_magic",
+    "bad_version",
+    "bad_flags",
+    "non_finite",
+    "out_of_range",
+    "stale_seq",
+    "flood_dropped",
+)
 """The rejection counters of :class:`UDPSource`, in the order they are checked."""
 
 _PACK = struct.Struct(FORMAT)
@@ -103,8 +111,11 @@ def pack_sample(
     """
     x, y, z = (float(v) for v in np.asarray(position_mm, dtype=np.float64).reshape(3))
     if flags is None:
-        flags = ((FLAG_ENGAGED if engaged else 0) | (FLAG_START if start else 0)
-                 | (FLAG_ESTOP if estop else 0))
+        flags = (
+            (FLAG_ENGAGED if engaged else 0)
+            | (FLAG_START if start else 0)
+            | (FLAG_ESTOP if estop else 0)
+        )
     return _PACK.pack(magic, version, flags, seq % _U32, float(t_device_s), x, y, z)
 
 
@@ -167,11 +178,11 @@ class UDPSource:
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ConfigError(f"udp port: expected an integer in 0..65535, got {port!r}")
         if not (math.isfinite(max_rate_hz) and max_rate_hz > 0.0):
-            raise ConfigError(f"udp max_rate_hz: expected a finite rate > 0 Hz, "
-                              f"got {max_rate_hz}")
+            raise ConfigError(f"udp max_rate_hz: expected a finite rate > 0 Hz, got {max_rate_hz}")
         if not (math.isfinite(resync_after_s) and resync_after_s > 0.0):
-            raise ConfigError(f"udp resync_after_s: expected a finite time > 0 s, "
-                              f"got {resync_after_s}")
+            raise ConfigError(
+                f"udp resync_after_s: expected a finite time > 0 s, got {resync_after_s}"
+            )
         self.name = name
         self.host = str(host)
         self._port = int(port)
@@ -215,15 +226,18 @@ class UDPSource:
             sock.bind((self.host, self._port))
         except OSError as exc:
             sock.close()
-            raise DeviceError(f"udp device: cannot bind {self.host}:{self._port} ({exc}); "
-                              "expected a free local UDP port (see --udp-port)") from None
+            raise DeviceError(
+                f"udp device: cannot bind {self.host}:{self._port} ({exc}); "
+                "expected a free local UDP port (see --udp-port)"
+            ) from None
         sock.setblocking(False)
         self._sock = sock
         self._port = int(sock.getsockname()[1])
         self._wake = os.pipe()
         self._stop = False
-        self._thread = threading.Thread(target=self._run, name=f"cosurg-udp-{self._port}",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"cosurg-udp-{self._port}", daemon=True
+        )
         self._thread.start()
 
     def latest(self) -> RawSample | None:
@@ -241,8 +255,12 @@ class UDPSource:
         with self._lock:
             c = dict(self._counts)
         valid = c.pop("valid")
-        return {"received": c["received"], "accepted": valid - c["flood_dropped"],
-                **{k: c[k] for k in REJECTIONS}, "resyncs": c["resyncs"]}
+        return {
+            "received": c["received"],
+            "accepted": valid - c["flood_dropped"],
+            **{k: c[k] for k in REJECTIONS},
+            "resyncs": c["resyncs"],
+        }
 
     def close(self) -> None:
         """Stop the thread and close the socket (idempotent)."""
@@ -320,9 +338,15 @@ class UDPSource:
                         local["flood_dropped"] += 1
                     p = np.array((x, y, z))
                     p.flags.writeable = False
-                    newest = RawSample(p, t_dev, now, bool(flags & FLAG_ENGAGED),
-                                       bool(flags & FLAG_START), bool(flags & FLAG_ESTOP),
-                                       seq)
+                    newest = RawSample(
+                        p,
+                        t_dev,
+                        now,
+                        bool(flags & FLAG_ENGAGED),
+                        bool(flags & FLAG_START),
+                        bool(flags & FLAG_ESTOP),
+                        seq,
+                    )
                 with self._lock:
                     for k, v in local.items():
                         self._counts[k] += v
@@ -359,8 +383,10 @@ class UDPSender:
         """Send one sample with the next sequence number; returns the number used."""
         seq = self.seq
         t = time.monotonic() if t_device_s is None else t_device_s
-        self._sock.sendto(pack_sample(position_mm, seq, t_device_s=t, engaged=engaged,
-                                      start=start, estop=estop), self.address)
+        self._sock.sendto(
+            pack_sample(position_mm, seq, t_device_s=t, engaged=engaged, start=start, estop=estop),
+            self.address,
+        )
         self.seq = (seq + 1) % _U32
         return seq
 
@@ -374,6 +400,10 @@ class UDPSender:
     def __enter__(self) -> UDPSender:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()

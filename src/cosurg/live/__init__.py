@@ -1,0 +1,12 @@
+"""Live teleoperation: the real-time loop, the participant's session, the browser page.
+
+* :mod:`~cosurg.live.loop`: :func:`run_live_trial` on absolute deadlines, period statistics,
+  the latest-value hand-off to the viewer.
+* :mod:`~cosurg.live.session`: :func:`run_session` (``cosurg live``): protocol, recording
+  through the study store, e-stop, resume, questionnaire.
+* :mod:`~cosurg.live.viewer`: the viser page (scene, panel, questionnaire) on its own thread.
+* :mod:`~cosurg.live.replay_view`: ``cosurg view``, recorded trials in the browser.
+
+``live`` sits beside ``study``: it runs trials through ``cosurg.task`` and records through
+``cosurg.study.store``. viser is imported only by the viewers (the ``live`` extra).
+"""

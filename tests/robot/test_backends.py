@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-from cosurg.errors import RobotError
+from cosurg.errors import ConformanceError, RobotError
 from cosurg.robot import PSMKinematics, check_robot, make_robot
 from cosurg.robot.base import rate_limit
+from cosurg.robot.checks import CHECKS
+from cosurg.robot.kinematic import KinematicPSM
 from cosurg.robot.registry import SIMULATED_ROBOTS
 
 KIN = PSMKinematics()
@@ -98,3 +101,36 @@ def test_mujoco_step_semantics_and_render():
     else:
         assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.any()
     robot.close()
+
+
+class _NoGuardStep(KinematicPSM):
+    """A broken backend: step() accepts dt <= 0 (it should raise RobotError)."""
+
+    def step(self, dt: float) -> None:
+        if dt > 0:
+            super().step(dt)
+
+
+class _LeakyState(KinematicPSM):
+    """A broken backend: measured_js() hands out its internal array."""
+
+    def measured_js(self):
+        self._leak = getattr(self, "_leak", super().measured_js())
+        return self._leak
+
+
+@pytest.mark.parametrize(
+    ("backend", "sub_check"),
+    [(_NoGuardStep, "step: step(0.0) must raise RobotError"),
+     (_LeakyState, "state: measured_js returns a copy")],
+)
+def test_check_robot_names_the_broken_sub_check(backend, sub_check):
+    with pytest.raises(ConformanceError, match=rf"{backend.__name__}: {re.escape(sub_check)}"):
+        check_robot(backend())
+
+
+def test_sub_checks_run_in_order():
+    assert [c.__name__ for c in CHECKS] == [
+        "check_state", "check_step", "check_servo_jp", "check_servo_cp",
+        "check_adversarial", "check_move_cp", "check_jaw", "check_close",
+    ]

@@ -23,7 +23,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.errors import ConfigError
+from cosurg.errors import ConformanceError
 
 FloatArray = NDArray[np.float64]
 
@@ -85,11 +85,11 @@ def check_input_device(dev: object, *, n_ticks: int = 300, period_s: float = 0.0
     reading still gives a finite hand position.
 
     Raises:
-        ConfigError: naming the call and what was wrong.
+        ConformanceError: naming the call and what was wrong.
     """
     for name in ("reset", "read", "close"):
         if not callable(getattr(dev, name, None)):
-            raise ConfigError(f"input device {type(dev).__name__}: missing method {name}()")
+            raise ConformanceError(f"input device {type(dev).__name__}: missing method {name}()")
     assert isinstance(dev, InputDevice)
     start = np.array([10.0, 20.0, 30.0])
     target = start + np.array([30.0, 0.0, 0.0])
@@ -97,12 +97,12 @@ def check_input_device(dev: object, *, n_ticks: int = 300, period_s: float = 0.0
 
     def _check(h: object, what: str) -> FloatArray:
         if not isinstance(h, np.ndarray) or h.shape != (3,) or h.dtype != np.float64:
-            raise ConfigError(
+            raise ConformanceError(
                 f"input device {type(dev).__name__}: {what} must return a float64 array "
                 f"of shape (3,), got {type(h).__name__} {getattr(h, 'shape', '')}"
             )
         if not np.all(np.isfinite(h)):
-            raise ConfigError(f"input device {type(dev).__name__}: {what} returned {h}")
+            raise ConformanceError(f"input device {type(dev).__name__}: {what} returned {h}")
         return h
 
     h = _check(dev.reset(reference, start, target, period_s, 0), "reset()")
@@ -111,7 +111,7 @@ def check_input_device(dev: object, *, n_ticks: int = 300, period_s: float = 0.0
     for k in range(n_ticks):
         h = _check(dev.read(k * period_s, tool), f"read() at tick {k}")
         if prev is not None and h is prev:
-            raise ConfigError(
+            raise ConformanceError(
                 f"input device {type(dev).__name__}: read() returned the same array object "
                 "twice; it must return a new array each call"
             )

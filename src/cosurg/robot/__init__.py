@@ -6,7 +6,8 @@ NumPy; ``make_robot("mujoco")`` imports MuJoCo only then.
 
 from __future__ import annotations
 
-from cosurg.robot.base import RobotBackend, check_robot, rate_limit
+from cosurg.robot.base import RobotBackend, rate_limit
+from cosurg.robot.checks import check_robot
 from cosurg.robot.psm import IKResult, PSMKinematics
 from cosurg.robot.registry import make_robot, register_robot, registered_robots
 

@@ -36,8 +36,10 @@ preallocated buffer, validates each and publishes the newest valid one under a l
 :meth:`UDPSource.latest` only tries that lock (never waits: if the thread holds it, it
 returns the sample it returned before), so the control loop's cost does not depend on
 what the network sends. The thread wakes at most ``max_rate_hz`` times per second (a flood
-is drained in batches, bounding the GIL hand-overs the control loop sees); at rates below
-it a datagram is handled as soon as it arrives.
+is drained in batches, bounding the GIL hand-overs the control loop sees): only after a
+drain that found more than one datagram waiting (a backlog) does it wait out the rest of
+``1 / max_rate_hz`` before the next drain, so a stream that is not a flood is handled as
+soon as each datagram arrives.
 
 It binds 127.0.0.1 by default; ``port=0`` takes a free port, and :attr:`UDPSource.port`
 gives the port it really took once opened.
@@ -291,6 +293,7 @@ class UDPSource:
         clock = self._clock
         min_wake_s = 1.0 / self.max_rate_hz
         last_wake = -math.inf
+        burst = False
         last_seq = -1
         t_last_valid = -math.inf
         local = dict.fromkeys(self._counts, 0)
@@ -300,10 +303,12 @@ class UDPSource:
                 break
             if sock_fd not in ready:
                 continue
-            wait = last_wake + min_wake_s - clock()
-            if wait > 0.0:
-                time.sleep(wait)
+            if burst:  # the last drain found a backlog: a flood, wake at most max_rate_hz
+                wait = last_wake + min_wake_s - clock()
+                if wait > 0.0:
+                    time.sleep(wait)
             last_wake = clock()
+            n_drained = 0
             drained = False
             while not drained:
                 newest: RawSample | None = None
@@ -318,6 +323,7 @@ class UDPSource:
                     except OSError:
                         return  # socket closed under us: close() is running
                     now = clock()
+                    n_drained += 1
                     local["received"] += 1
                     if n != DATAGRAM_SIZE:
                         local["bad_size"] += 1
@@ -355,6 +361,7 @@ class UDPSource:
                             self._counts["flood_dropped"] += 1
                         self._sample = newest
                         self._unread = True
+            burst = n_drained > 1
 
 
 class UDPSender:

@@ -413,3 +413,26 @@ def test_udp_source_conforms():
         tx.send(GOOD)
         wait_received(src, 1)
         check_device_source(src)
+
+
+def test_the_readme_sender_example_streams_valid_samples():
+    """The 10-line sender of README.md, run as written (port, length and rate shortened)."""
+    import pathlib
+    import re
+
+    readme = (pathlib.Path(__file__).parents[2] / "README.md").read_text()
+    section = readme[readme.index("### Streaming a device over UDP") :]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    assert code.count("\n") <= 11 and "struct.pack" in code
+    src = UDPSource(port=0)
+    src.open()
+    try:
+        code = code.replace("9870", str(src.port)).replace("range(1000)", "range(20)")
+        exec(compile(code.replace("time.sleep(0.01)", "time.sleep(0.002)"), "README", "exec"), {})
+        c = wait_received(src, 20)
+        s = src.latest()
+        assert c["received"] == 20 and c["accepted"] + c["flood_dropped"] == 20
+        assert s.seq == 19 and s.engaged and not s.start and not s.estop
+        assert s.position_mm[0] == 50.0 * math.sin(s.t_device_s) and s.position_mm[1] == 0.0
+    finally:
+        src.close()

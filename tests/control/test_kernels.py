@@ -14,13 +14,8 @@ from cosurg.control.shared import SharedController
 from cosurg.planning.potential_field import PotentialField
 
 
-def helix(n: int) -> np.ndarray:
-    th = np.linspace(0.0, 1.5 * np.pi, n)
-    return np.c_[20 * np.cos(th) + 50, 20 * np.sin(th) + 50, 8 * th + 10]
-
-
 @pytest.fixture(scope="module")
-def awkward() -> SharedController:
+def awkward(helix) -> SharedController:
     """A helix with a repeated point inside and a repeated end (zero-length segments)."""
     pts = helix(300)
     pts = np.insert(pts, 30, pts[30], axis=0)

@@ -19,13 +19,8 @@ from cosurg.planning.potential_field import PotentialField
 from cosurg.workspace import Workspace
 
 
-def helix(n: int) -> np.ndarray:
-    th = np.linspace(0.0, 1.5 * np.pi, n)
-    return np.c_[20 * np.cos(th) + 50, 20 * np.sin(th) + 50, 8 * th + 10]
-
-
 @pytest.fixture(scope="module")
-def field() -> PotentialField:
+def field(helix) -> PotentialField:
     return PotentialField(helix(407))  # ~0.25 mm spacing
 
 
@@ -295,7 +290,7 @@ def test_outputs_finite_for_any_input(field: PotentialField, mode, predictor, ha
 # -- allocation -------------------------------------------------------------------------
 
 
-def test_tick_allocates_nothing() -> None:
+def test_tick_allocates_nothing(helix) -> None:
     pf = PotentialField(helix(1000))
     sc = SharedController(pf)
     hands = [list(h) for h in hand_trace(pf.path.points, 1200, seed=6)]
@@ -322,7 +317,8 @@ def test_tick_allocates_nothing() -> None:
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"horizon": 0}, {"horizon": 2.5}, {"max_speed_mm_s": 0.0}, {"max_speed_mm_s": math.inf}]
+    "kwargs",
+    [{"horizon": 0}, {"horizon": 2.5}, {"max_speed_mm_s": 0.0}, {"max_speed_mm_s": math.inf}],
 )
 def test_bad_configuration_raises(kwargs: dict) -> None:
     with pytest.raises(ConfigError):

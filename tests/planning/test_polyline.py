@@ -11,11 +11,6 @@ from cosurg.errors import DataError
 from cosurg.planning.polyline import Polyline
 
 
-def helix(n: int = 400) -> np.ndarray:
-    th = np.linspace(0.0, 1.5 * np.pi, n)
-    return np.c_[20 * np.cos(th) + 50, 20 * np.sin(th) + 50, 8 * th + 10]
-
-
 def brute_closest(points: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Distance and arc length of the closest point, by checking every segment."""
     a, d = points[:-1], np.diff(points, axis=0)
@@ -32,7 +27,7 @@ def brute_closest(points: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 @pytest.fixture(scope="module")
-def bent() -> np.ndarray:
+def bent(helix) -> np.ndarray:
     p = helix(300)
     return np.insert(p, [100, 100, 200], p[[100, 100, 200]], axis=0)  # repeated points
 
@@ -85,7 +80,7 @@ def test_invalid_paths_raise(points: object) -> None:
         Polyline(points)  # type: ignore[arg-type]
 
 
-def test_invalid_queries_raise() -> None:
+def test_invalid_queries_raise(helix) -> None:
     path = Polyline(helix(20))
     with pytest.raises(DataError):
         path.closest([np.nan, 0.0, 0.0])
@@ -98,7 +93,7 @@ coord = st.floats(-200.0, 200.0, allow_nan=False)
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(coord, coord, coord), min_size=1, max_size=5))
-def test_closest_property(qs: list[tuple[float, float, float]]) -> None:
+def test_closest_property(helix, qs: list[tuple[float, float, float]]) -> None:
     pts = helix(50)
     path = Polyline(pts)
     q = np.array(qs)

@@ -13,14 +13,6 @@ from cosurg.errors import ConfigError, DataError
 from cosurg.planning.potential_field import FieldConfig, PotentialField
 
 
-def helix(spacing_mm: float = 0.25) -> np.ndarray:
-    """About 100 mm of helix (radius 20 mm, 8 mm rise per radian) at an even spacing."""
-    arc_per_rad = math.hypot(20.0, 8.0)
-    n = int(round(1.5 * math.pi * arc_per_rad / spacing_mm)) + 1
-    th = np.linspace(0.0, 1.5 * np.pi, n)
-    return np.c_[20 * np.cos(th) + 50, 20 * np.sin(th) + 50, 8 * th + 10]
-
-
 def force_by_hand(pts, target, p, k1, k2, ka, eps) -> np.ndarray:
     """eq. (6)-(8) written out point by point, with the documented guards."""
     h = sum(np.linalg.norm(pts[i + 1] - pts[i]) for i in range(len(pts) - 1)) / (len(pts) - 1)
@@ -50,8 +42,8 @@ def test_force_matches_hand_computation() -> None:
         np.testing.assert_allclose(pf.force(p), expected, rtol=1e-12)
 
 
-def test_default_target_is_last_point_and_custom_target() -> None:
-    pts = helix(1.0)
+def test_default_target_is_last_point_and_custom_target(helix) -> None:
+    pts = helix(spacing_mm=1.0)
     np.testing.assert_array_equal(PotentialField(pts).target, pts[-1])
     pf = PotentialField(pts, target=[50.0, 50.0, 60.0], config=FieldConfig(k_att1=0.2))
     p = np.array([10.0, 10.0, 10.0])
@@ -59,7 +51,7 @@ def test_default_target_is_last_point_and_custom_target() -> None:
     np.testing.assert_allclose(pf.force(p), expected, rtol=1e-10)
 
 
-def test_step_length_and_target_snap() -> None:
+def test_step_length_and_target_snap(helix) -> None:
     pf = PotentialField(helix())
     rng = np.random.default_rng(6)
     q = rng.uniform([20, 20, 0], [80, 80, 60], size=(200, 3))
@@ -70,10 +62,10 @@ def test_step_length_and_target_snap() -> None:
     np.testing.assert_array_equal(pf.step(pf.target), pf.target)
 
 
-def test_field_does_not_depend_on_sampling_density() -> None:
-    coarse, fine = PotentialField(helix(0.5)), PotentialField(helix(0.125))
+def test_field_does_not_depend_on_sampling_density(helix) -> None:
+    coarse, fine = PotentialField(helix(spacing_mm=0.5)), PotentialField(helix(spacing_mm=0.125))
     rng = np.random.default_rng(7)
-    pts = helix(0.5)
+    pts = helix(spacing_mm=0.5)
     q = pts[rng.integers(5, len(pts) - 5, 100)] + 2.0 * rng.normal(size=(100, 3))
     fc, ff = coarse.force(q), fine.force(q)
     far = coarse.path.closest(q).distance_mm > 1.0
@@ -95,8 +87,8 @@ def test_field_does_not_depend_on_sampling_density() -> None:
         [1e300, -1e300, 1e300],
     ],
 )
-def test_singularities_give_finite_force_and_step(p: object) -> None:
-    pts = helix(1.0)
+def test_singularities_give_finite_force_and_step(helix, p: object) -> None:
+    pts = helix(spacing_mm=1.0)
     pts = np.insert(pts, 30, pts[30], axis=0)
     pts = np.vstack([pts, pts[-1], pts[-1]])
     pf = PotentialField(pts)
@@ -116,8 +108,8 @@ def test_singularities_give_finite_force_and_step(p: object) -> None:
         np.testing.assert_array_equal(s, pf.target)
 
 
-def test_beyond_the_end_heads_for_the_target() -> None:
-    pts = helix(0.25)
+def test_beyond_the_end_heads_for_the_target(helix) -> None:
+    pts = helix(spacing_mm=0.25)
     pf = PotentialField(pts)
     p = pts[-1] + 3.0 * (pts[-1] - pts[-2]) / np.linalg.norm(pts[-1] - pts[-2])
     d0 = np.linalg.norm(p - pf.target)
@@ -130,8 +122,8 @@ finite_or_not = st.floats(allow_nan=True, allow_infinity=True)
 
 @settings(max_examples=200, deadline=None)
 @given(finite_or_not, finite_or_not, finite_or_not)
-def test_force_is_finite_everywhere(x: float, y: float, z: float) -> None:
-    pf = PotentialField(helix(2.0))
+def test_force_is_finite_everywhere(helix, x: float, y: float, z: float) -> None:
+    pf = PotentialField(helix(spacing_mm=2.0))
     assert np.all(np.isfinite(pf.force([x, y, z])))
     assert np.all(np.isfinite(pf.step([x, y, z])))
 
@@ -151,9 +143,9 @@ def test_bad_configuration_raises(kwargs: dict) -> None:
 
 
 @pytest.mark.parametrize("target", [[1.0, 2.0], [0.0, np.nan, 0.0]])
-def test_bad_target_raises(target: list) -> None:
+def test_bad_target_raises(helix, target: list) -> None:
     with pytest.raises(DataError, match="potential field target"):
-        PotentialField(helix(2.0), target=target)
+        PotentialField(helix(spacing_mm=2.0), target=target)
 
 
 def follow(pf: PotentialField, p: np.ndarray, max_steps: int) -> np.ndarray:
@@ -171,9 +163,9 @@ def follow(pf: PotentialField, p: np.ndarray, max_steps: int) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_realignment_from_200_random_deviations() -> None:
+def test_realignment_from_200_random_deviations(helix) -> None:
     """Issue #3, Sec. 2: 10 mm off the path in random directions, back and on to the target."""
-    pts = helix(0.25)
+    pts = helix(spacing_mm=0.25)
     pf = PotentialField(pts)
     path, h = pf.path, pf.step_length_mm
     rng = np.random.default_rng(2024)
@@ -193,8 +185,8 @@ def test_realignment_from_200_random_deviations() -> None:
         assert c.distance_mm[inside[0] :].max() <= 0.5, f"start {i}: left the path again"
 
 
-def test_on_path_start_tracks_the_path() -> None:
-    pts = helix(0.25)
+def test_on_path_start_tracks_the_path(helix) -> None:
+    pts = helix(spacing_mm=0.25)
     pf = PotentialField(pts)
     traj = follow(pf, pts[0].copy(), 2000)
     c = pf.path.closest(traj)

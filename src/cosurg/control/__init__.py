@@ -19,7 +19,13 @@ from cosurg.control.fuzzy import (
     delta_alpha,
     rule_set_for_distance,
 )
-from cosurg.control.prediction import ConstantVelocityPredictor, LMSPredictor, Predictor
+from cosurg.control.prediction import (
+    ConstantVelocityPredictor,
+    LMSConfig,
+    LMSPredictor,
+    LMSState,
+    Predictor,
+)
 from cosurg.control.shared import SharedControlConfig, SharedController, blend
 
 __all__ = [
@@ -29,7 +35,9 @@ __all__ = [
     "ArbitrationConfig",
     "ConstantVelocityPredictor",
     "FuzzyConfig",
+    "LMSConfig",
     "LMSPredictor",
+    "LMSState",
     "MamdaniEngine",
     "Predictor",
     "SharedControlConfig",

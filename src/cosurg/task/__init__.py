@@ -11,9 +11,7 @@ the names below are imported on first use.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from cosurg._exports import lazy
 from cosurg.task.registration import ENV_ID, register
 
 register_envs = register
@@ -36,13 +34,4 @@ _LAZY = {
 }
 
 __all__ = ["ENV_ID", "register_envs", *_LAZY]
-
-
-def __getattr__(name: str) -> Any:
-    try:
-        module = _LAZY[name]
-    except KeyError:
-        raise AttributeError(f"module 'cosurg.task' has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(f"cosurg.task.{module}"), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy(__name__, _LAZY, globals())

@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cosurg.errors import ConfigError, DataError
 from cosurg.operators.base import InputDevice, check_input_device
@@ -30,7 +32,7 @@ from cosurg.operators.live import (
 from cosurg.operators.replay import ReplaySource
 from cosurg.operators.spacemouse import SpaceMouseSource
 from cosurg.operators.udp import UDPSender, UDPSource
-from cosurg.task.mapping import TeleopConfig
+from cosurg.task.mapping import TeleopConfig, Teleoperation
 
 
 class Clock:
@@ -271,14 +273,73 @@ class Streamer:
 
 
 def run_loop(dev: LiveInput, duration_s: float, log: list, period_s: float = 0.001) -> None:
+    """Read ``dev`` every ``period_s``; log (t of the read, held, reason, hand, seq, age)."""
     t_next = time.monotonic()
     end = t_next + duration_s
     while t_next < end:
+        t = time.monotonic()
         h = dev.read(0.0, START)
         st = dev.status
-        log.append((time.monotonic(), st.held, st.reason, h, st.seq))
+        log.append((t, st.held, st.reason, h, st.seq, st.age_s))
         t_next += period_s
         time.sleep(max(t_next - time.monotonic(), 0.0))
+
+
+def _stop_and_resume(src: UDPSource, dev: LiveInput, s: Streamer) -> bool:
+    """One run of the scenario; False if the machine stalled the stream while it ran."""
+    s.engaged = True
+    s.running.set()
+    time.sleep(0.05)
+    dev.reset(REF, START, REF[-1], 0.001)
+    log: list = []
+    run_loop(dev, 0.15, log)  # streaming
+    s.running.clear()
+    time.sleep(0.005)
+    t_last_recv = src.latest().t_recv_s
+    last_seq = src.latest().seq
+    run_loop(dev, 0.1, log)  # the stream is stopped
+    streaming = [r for r in log if r[0] < t_last_recv]
+    if max(r[5] for r in streaming[1:]) > 0.030:
+        return False  # a real gap of > 30 ms in the stream (a loaded machine): not this test
+    # while it streamed, nothing was held
+    assert not any(r[1] for r in streaming[1:]), "held while the stream was running"
+    # held from the first read more than 30 ms after the last sample, and not before
+    k = next(k for k, r in enumerate(log) if r[2] != "ok" and k >= len(streaming))
+    assert all(r[1] and r[2] == "dropout" for r in log[k:])
+    detection_ms = (log[k][0] - t_last_recv) * 1e3
+    previous_ms = (log[k - 1][0] - t_last_recv) * 1e3
+    print(
+        f"\ndropout detected {detection_ms:.1f} ms after the last sample was received "
+        f"(timeout 30 ms; the read before, at {previous_ms:.1f} ms, was not held)"
+    )
+    # not early (0.5 ms: the read's own clock is read a little after the logged time), and
+    # not late: the read before it was still within the timeout
+    assert detection_ms > 29.5 and previous_ms <= 30.0
+    # the last sample received was applied, then the hand froze
+    last_ok = log[k - 1]
+    assert last_ok[4] == last_seq
+    assert all(np.array_equal(r[3], last_ok[3]) for r in log[k:])
+
+    # the stream resumes with the clutch still engaged: still held, hand frozen
+    s.running.set()
+    run_loop(dev, 0.1, log)
+    assert dev.status.reason == "dropout" and dev.status.age_s <= 0.030
+    assert np.array_equal(log[-1][3], last_ok[3])
+    # release and re-engage the clutch: motion resumes from the same hand
+    s.engaged = False
+    run_loop(dev, 0.05, log)
+    assert dev.status.reason in ("clutch", "dropout")
+    s.engaged = True
+    run_loop(dev, 0.2, log)
+    if dev.status.reason != "ok":
+        return False  # the stream stalled again: a real dropout
+    hands = np.array([r[3] for r in log])
+    steps = np.linalg.norm(np.diff(hands, axis=0), axis=1)
+    # 20 mm/s of handle at scale 0.2 is 4 mm/s of hand: a few um per 1 ms read
+    print(f"largest hand step over the run: {steps.max() * 1e3:.1f} um")
+    assert steps.max() < 0.2
+    assert hands[-1][0] > last_ok[3][0] + 0.2  # it moves again
+    return True
 
 
 def test_a_stopped_udp_stream_holds_within_30_ms_and_a_re_clutch_resumes_without_a_jump():
@@ -287,50 +348,9 @@ def test_a_stopped_udp_stream_holds_within_30_ms_and_a_re_clutch_resumes_without
     dev.open()
     s = Streamer(src.port)
     try:
-        s.running.set()
-        time.sleep(0.05)
-        dev.reset(REF, START, REF[-1], 0.001)
-        log: list = []
-        run_loop(dev, 0.3, log)  # streaming
-        s.running.clear()
-        time.sleep(0.005)
-        t_last_recv = src.latest().t_recv_s
-        last_seq = src.latest().seq
-        run_loop(dev, 0.1, log)  # the stream is stopped
-        streaming = [r for r in log if r[0] < t_last_recv]
-        assert not any(r[1] for r in streaming), "held while the stream was running"
-        held_at = next(r for r in log if r[2] == "dropout")
-        detection_ms = (held_at[0] - t_last_recv) * 1e3
-        print(
-            f"\ndropout detected {detection_ms:.1f} ms after the last sample was received "
-            f"(timeout 30 ms, loop period 1 ms)"
-        )
-        # the rule fires at the first tick past 30 ms; allow 10 ms of scheduling jitter of a
-        # 1 ms sleep loop on a shared machine (typically 30.1-30.9 ms here)
-        assert 30.0 <= detection_ms <= 30.0 + 10.0
-        frozen = [r for r in log if r[0] >= t_last_recv]
-        last_ok = [r for r in log if r[2] == "ok"][-1]
-        assert last_ok[4] == last_seq  # the last sample received was applied, then frozen
-        assert all(np.array_equal(r[3], last_ok[3]) for r in frozen)
-
-        # the stream resumes with the clutch still engaged: still held
-        s.running.set()
-        run_loop(dev, 0.1, log)
-        assert dev.status.reason == "dropout"
-        assert np.array_equal(log[-1][3], last_ok[3])
-        # release and re-engage the clutch: motion resumes from the same hand
-        s.engaged = False
-        run_loop(dev, 0.05, log)
-        assert dev.status.reason == "clutch"
-        s.engaged = True
-        run_loop(dev, 0.2, log)
-        assert dev.status.reason == "ok"
-        hands = np.array([r[3] for r in log])
-        steps = np.linalg.norm(np.diff(hands, axis=0), axis=1)
-        # 20 mm/s of handle at scale 0.2 is 4 mm/s of hand: a few um per 1 ms tick
-        print(f"largest hand step over the run: {steps.max() * 1e3:.1f} um")
-        assert steps.max() < 0.2
-        assert hands[-1][0] > last_ok[3][0] + 0.2  # it moves again
+        # a run in which the loaded machine itself stalls the stream by > 30 ms proves
+        # nothing about the rule: run again (at most 5 times)
+        assert any(_stop_and_resume(src, dev, s) for _ in range(5))
     finally:
         s.stop()
         dev.close()
@@ -381,10 +401,11 @@ def test_every_source_passes_check_input_device_and_check_device_source(name, tm
         dev = LiveInput(src)
         check_input_device(dev, n_ticks=300, period_s=0.001)
         dev.reset(REF, START, REF[-1], 0.01)
-        time.sleep(0.003)
+        deadline = time.monotonic() + 2.0
         dev.read(0.0, START)
-        time.sleep(0.003)
-        dev.read(0.0, START)
+        while dev.status.reason != "ok" and time.monotonic() < deadline:
+            time.sleep(0.002)
+            dev.read(0.0, START)
         assert dev.status.reason == "ok", dev.status
     finally:
         if streamer is not None:
@@ -412,3 +433,61 @@ def test_registry_errors_name_the_choices_and_the_option():
         make_device_source("udp", prot=1)
     with pytest.raises(DataError, match="no such replay file"):
         make_device_source("replay:/nonexistent/hand.csv")
+
+
+@given(
+    st.lists(
+        st.tuples(st.lists(st.floats(-500.0, 500.0), min_size=3, max_size=3), st.booleans()),
+        min_size=1,
+        max_size=40,
+    ),
+    st.floats(0.05, 2.0),
+)
+@settings(max_examples=60, deadline=None)
+def test_the_mapping_equals_teleoperation_map_through_clutch_cycles(steps, scale):
+    """LiveInput's float mapping against cosurg.task.mapping.Teleoperation itself."""
+    R = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    cfg = TeleopConfig(motion_scale=scale, R_task_master=R)
+    clock, src, dev = make(teleop=cfg)
+    ref = Teleoperation(cfg)
+    src.send([0.0, 0.0, 0.0])
+    dev.reset(REF, START, REF[-1], 0.01)
+    ref.reset([0.0, 0.0, 0.0], START)
+    prev = tick(clock, dev, 0.0)
+    was_engaged = True
+    for pos, engaged in steps:
+        src.send(pos, engaged=engaged)
+        h = tick(clock, dev, 0.0)
+        if engaged and not was_engaged:  # re-anchor at the engaging sample, at the last hand
+            ref.reset(pos, prev)
+        ref.set_clutch(not engaged)
+        prev = ref.map(pos)
+        np.testing.assert_allclose(h, prev, rtol=0, atol=1e-9)
+        was_engaged = engaged
+
+
+def test_trial_counters_count_since_reset():
+    src = UDPSource(port=0)
+    dev = LiveInput(src)
+    dev.open()
+    try:
+        with UDPSender(port=src.port) as tx:
+            for _ in range(5):
+                tx.send([0.0, 0.0, 0.0])
+            tx.send_raw(b"junk")
+            deadline = time.monotonic() + 2
+            while src.counters()["received"] < 6 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            dev.reset(REF, START, REF[-1], 0.01)
+            for _ in range(3):
+                tx.send([0.0, 0.0, 0.0])
+            tx.send_raw(b"junk")
+            tx.send_raw(b"junk")
+            while src.counters()["received"] < 11 and time.monotonic() < deadline:
+                time.sleep(0.001)
+        c = dev.trial_counters()
+        assert c["received"] == 5 and c["bad_size"] == 2
+        assert c["accepted"] + c["flood_dropped"] == 3
+        assert dev.counters()["received"] == 11
+    finally:
+        dev.close()

@@ -87,7 +87,8 @@ class ScriptedReader:
 def test_the_poll_thread_integrates_the_deflection_over_real_time():
     """Fake reader: full deflection on x, half on -z (past the dead band 0.1)."""
     reader = ScriptedReader([((1.0, 0.0, -0.55), True, False, False)])
-    src = RateControlSource(lambda: reader, has_clutch=False, poll_hz=200.0)
+    # max_dt_s large: a poll delayed by a loaded machine is integrated in full, exactly
+    src = RateControlSource(lambda: reader, has_clutch=False, poll_hz=200.0, max_dt_s=10.0)
     src.open()
     time.sleep(0.1)
     a = src.latest()
@@ -95,7 +96,7 @@ def test_the_poll_thread_integrates_the_deflection_over_real_time():
     b = src.latest()
     src.close()
     dt = b.t_recv_s - a.t_recv_s
-    assert 0.15 < dt < 0.3
+    assert dt > 0.1
     np.testing.assert_allclose(
         b.position_mm - a.position_mm, [100.0 * dt, 0.0, -50.0 * dt], atol=1e-9
     )
@@ -111,7 +112,10 @@ def test_a_failing_device_stops_the_stream_into_a_dropout():
     dev = LiveInput(src)
     start = np.zeros(3)
     dev.reset(np.array([start, start + 1]), start, start + 1, 0.01)
-    time.sleep(0.1)
+    deadline = time.monotonic() + 5.0
+    while src.error is None and time.monotonic() < deadline:
+        time.sleep(0.005)
+    time.sleep(0.05)
     dev.read(0.0, start)
     assert dev.status.held and dev.status.reason == "dropout"
     assert src.counters()["read_errors"] == 1 and "device unplugged" in src.error

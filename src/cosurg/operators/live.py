@@ -10,8 +10,9 @@ This is the contract between the input devices (``cosurg.operators.udp``, ``repl
    counts bad data (:meth:`DeviceSource.counters`) and keeps only the newest accepted sample,
    which :meth:`DeviceSource.latest` returns without ever blocking the control loop.
 2. :class:`LiveInput` wraps a source as a :class:`cosurg.operators.base.InputDevice`:
-   ``read(t_s, tool_mm)`` returns the hand in the *task* frame [mm] after
-   :class:`cosurg.task.mapping.Teleoperation` (motion scale 0.2, rotation, clutch), and after
+   ``read(t_s, tool_mm)`` returns the hand in the *task* frame [mm] after the mapping of
+   :class:`cosurg.task.mapping.Teleoperation` (motion scale 0.2, rotation, clutch; computed
+   on plain floats here, ~1 us, and tested equal to ``Teleoperation.map``), and after
    each call :attr:`LiveInput.status` (a :class:`LiveStatus`, updated in place) tells the loop
    whether it must hold the tool this tick.
 3. :func:`make_device_source` is the only place that names concrete sources:
@@ -60,8 +61,33 @@ e-stop, ``status.age_s`` the age of the newest sample [s] (inf if none), plus ``
 and ``seq`` of the newest sample (additions to the issue's contract).
 
 ``reset(reference_mm, start_mm, target_mm, period_s, seed)`` opens the source if needed,
-clears the e-stop and the dropout state, and anchors the current handle (or, if no sample
-has arrived yet, the first fresh one) to the hand ``start_mm``.
+clears the e-stop and the dropout state, snapshots the counters, and anchors the current
+handle (or, if no sample has arrived yet, the first fresh one) to the hand ``start_mm``.
+
+**Use from the real-time loop** (``cosurg live``)::
+
+    src = make_device_source("udp", port=udp_port)   # or "browser", "replay:FILE", ...
+    dev = LiveInput(src)                              # teleop=TeleopConfig(...) to change
+    dev.open()                                        # sockets up; src.port is the real port
+    ...                                               # before a trial: dev.read(...) and
+                                                      # dev.status.start_pressed for Start
+    hand = dev.reset(reference, start, target, period_s)
+    while running:                                    # one period
+        hand = dev.read(t, tool)                      # never blocks; a new (3,) array
+        st = dev.status                               # same object every tick
+        done = task.tick(hand, hold=st.held)          # held: no autonomy step, tool holds
+        if st.estop: abort the trial                  # latched
+    per_trial = dev.trial_counters()                  # counters since reset, to store
+    dev.trigger_estop()                               # page button / Ctrl-C (any thread)
+    dev.close()
+
+``BrowserSource`` (``cosurg.operators.browser``) is fed by the viewer: ``push(position_mm,
+t_s=None)`` from the gizmo's update callback (device frame = the gizmo's position in mm;
+any thread), ``set_connected(True/False)`` when a client connects or leaves (disconnected =
+dropout; connected but idle = fresh), ``press_start()`` / ``press_estop()`` for the page
+buttons if they should go through the device (each is seen by exactly one ``latest()``).
+``ReplaySource.finished`` tells when a replay has ended. ``UDPSource.port`` /
+``UDPSource.address`` give the bound port/address once opened.
 """
 
 from __future__ import annotations
@@ -77,7 +103,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import ConfigError
-from cosurg.task.mapping import TeleopConfig, Teleoperation
+from cosurg.task.mapping import TeleopConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -240,7 +266,7 @@ def check_device_source(src: object, *, wait_s: float = 2.0) -> None:
         src.close()
 
 
-_INFO_COUNTERS = frozenset({"received", "accepted", "resyncs", "read_errors", "events"})
+_INFO_COUNTERS = frozenset({"received", "accepted", "resyncs", "read_errors"})
 """Counters that are not rejection reasons (not part of ``received == accepted + ...``)."""
 
 
@@ -297,20 +323,21 @@ class LiveInput:
         self.name = getattr(source, "name", type(source).__name__)
         self.timeout_s = float(timeout_s)
         self._clock = clock
-        self._teleop = Teleoperation(teleop)
+        self.teleop = teleop if teleop is not None else TeleopConfig()
+        self._scale = float(self.teleop.motion_scale)
+        self._R = tuple(tuple(float(v) for v in row) for row in self.teleop.R_task_master)
+        self.has_clutch = bool(getattr(source, "has_clutch", False))
         self.status = LiveStatus()
-        self._hand = np.zeros(3)
+        self._hand = (0.0, 0.0, 0.0)  # last valid hand [mm, task]
+        self._anchor_handle = (0.0, 0.0, 0.0)  # [mm, device]
+        self._anchor_hand = (0.0, 0.0, 0.0)  # [mm, task]
+        self._counters0: dict[str, int] = {}
         self._opened = False
         self._estop = False
         self._need_anchor = True  # re-register handle -> hand at the next usable sample
         self._need_edge = False  # (clutched devices) a dropout waits for an engaged edge
         self._prev_engaged = False
         self._prev_start = False
-        self._last_seq = -1
-
-    @property
-    def has_clutch(self) -> bool:
-        return bool(getattr(self.source, "has_clutch", False))
 
     def open(self) -> None:
         """Open the source (idempotent), so that start presses are seen before a trial."""
@@ -324,8 +351,13 @@ class LiveInput:
         self.status.estop = True
 
     def counters(self) -> dict[str, int]:
-        """The source's counters (stored per trial)."""
+        """The source's counters since it was opened."""
         return self.source.counters()
+
+    def trial_counters(self) -> dict[str, int]:
+        """The source's counters since the last :meth:`reset` (what a trial stores)."""
+        c = self.source.counters()
+        return {k: v - self._counters0.get(k, 0) for k, v in c.items()}
 
     def reset(
         self,
@@ -346,7 +378,8 @@ class LiveInput:
                 f"live input start_mm: expected a finite (3,) position [mm], got {start_mm!r}"
             )
         self.open()
-        self._hand[:] = start
+        self._counters0 = self.source.counters()
+        self._hand = (float(start[0]), float(start[1]), float(start[2]))
         self._estop = False
         self._need_anchor = True
         self._need_edge = False
@@ -370,7 +403,7 @@ class LiveInput:
             st.estop = self._estop
             st.age_s = math.inf
             st.held, st.reason = True, ("estop" if self._estop else "waiting")
-            return self._hand.copy()
+            return np.array(self._hand)
         age = self._clock() - s.t_recv_s
         fresh = age <= self.timeout_s
         st.age_s = age
@@ -381,7 +414,12 @@ class LiveInput:
         if s.estop and fresh:
             self._estop = True
         st.estop = self._estop
-        valid = sample_is_valid(s)
+        x, y, z = s.position_mm.tolist()
+        valid = (
+            -MAX_COORD_MM <= x <= MAX_COORD_MM  # False for NaN
+            and -MAX_COORD_MM <= y <= MAX_COORD_MM
+            and -MAX_COORD_MM <= z <= MAX_COORD_MM
+        )
         if self._estop:
             reason = "estop"
         elif not fresh:
@@ -401,13 +439,24 @@ class LiveInput:
         if fresh and valid:
             self._prev_engaged = s.engaged
         if reason == "ok":
-            if self._need_anchor:
-                self._teleop.reset(s.position_mm, self._hand)
+            if self._need_anchor:  # re-register: this handle is the current hand
+                self._anchor_handle = (x, y, z)
+                self._anchor_hand = self._hand
                 self._need_anchor = self._need_edge = False
-            self._hand[:] = self._teleop.map(s.position_mm)
+            # Teleoperation.map: hand = anchor_hand + scale * R_task_master @ (handle - anchor)
+            ax, ay, az = self._anchor_handle
+            dx, dy, dz = x - ax, y - ay, z - az
+            (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._R
+            k = self._scale
+            hx, hy, hz = self._anchor_hand
+            self._hand = (
+                hx + k * (r00 * dx + r01 * dy + r02 * dz),
+                hy + k * (r10 * dx + r11 * dy + r12 * dz),
+                hz + k * (r20 * dx + r21 * dy + r22 * dz),
+            )
         st.held = reason != "ok"
         st.reason = reason
-        return self._hand.copy()
+        return np.array(self._hand)
 
     def close(self) -> None:
         """Close the source."""

@@ -14,7 +14,7 @@ from cosurg.control.arbitration import ArbitrationConfig
 from cosurg.control.fuzzy import delta_alpha, rule_set_for_distance
 from cosurg.control.prediction import ConstantVelocityPredictor, LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedControlConfig, SharedController, blend
-from cosurg.errors import ConfigError
+from cosurg.errors import ConfigError, DataError
 from cosurg.planning.potential_field import PotentialField
 from cosurg.workspace import Workspace
 
@@ -327,9 +327,9 @@ def test_bad_configuration_raises(kwargs: dict) -> None:
 
 def test_bad_reset_raises(field: PotentialField) -> None:
     sc = controller(field)
-    with pytest.raises(ConfigError):
+    with pytest.raises(DataError, match="tool_position"):
         sc.reset([np.nan, 0.0, 0.0], [0.0, 0.0, 0.0])
-    with pytest.raises(ConfigError):
+    with pytest.raises(DataError, match="hand_position"):
         sc.reset([0.0, 0.0, 0.0], [0.0, 0.0])
 
 

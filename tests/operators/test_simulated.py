@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal, stats
 
-from cosurg.errors import ConfigError
+from cosurg.errors import ConfigError, DataError
 from cosurg.operators import (
     InputDevice,
     ParticipantParams,
@@ -315,8 +315,10 @@ def test_invalid_inputs_raise_config_errors():
     sp = SimulatedParticipant(ParticipantParams())
     with pytest.raises(ConfigError, match="before reset"):
         sp.read(0.0, np.zeros(3))
-    with pytest.raises(ConfigError, match="reference_mm"):
+    with pytest.raises(DataError, match="reference_mm"):
         sp.reset(np.zeros((5, 2)), np.zeros(3), np.ones(3), DT)
+    with pytest.raises(DataError, match="start_mm"):
+        sp.reset(_curve(0), np.full(3, np.nan), np.ones(3), DT)
     with pytest.raises(ConfigError, match="2 points"):
         sp.reset(np.zeros((5, 3)), np.zeros(3), np.zeros(3), DT)
     with pytest.raises(ConfigError, match="period_s"):

@@ -68,6 +68,7 @@ from cosurg.control.fuzzy import RULE_SETS
 from cosurg.control.prediction import LMSPredictor, Predictor, kernels
 from cosurg.errors import ConfigError
 from cosurg.planning.potential_field import FAR_MM, PotentialField
+from cosurg.validate import as_point_mm
 from cosurg.workspace import Workspace
 
 FloatArray = NDArray[np.float64]
@@ -225,17 +226,13 @@ class SharedController:
         ``hand_position``, alpha at its initial value, the predictor fed the hand.
 
         Raises:
-            ConfigError: if either position is not a finite (3,) [mm].
+            DataError: if either position is not a finite (3,) [mm].
         """
-        for name, p in (("tool_position", tool_position), ("hand_position", hand_position)):
-            a = np.asarray(p, dtype=np.float64)
-            if a.shape != (3,) or not np.all(np.isfinite(a)):
-                raise ConfigError(
-                    f"shared control reset {name}: expected a finite (3,) [mm], got {p!r}"
-                )
-        x, y, z = self._clip_ws(*np.asarray(tool_position, dtype=np.float64).tolist())
+        tool = as_point_mm(tool_position, "shared control reset tool_position")
+        hand = as_point_mm(hand_position, "shared control reset hand_position")
+        x, y, z = self._clip_ws(*tool.tolist())
         self._x, self._y, self._z = x, y, z
-        self._h = _finite3(np.asarray(hand_position, dtype=np.float64), (0.0, 0.0, 0.0))
+        self._h = _finite3(hand, (0.0, 0.0, 0.0))
         self._carry = (0.0, 0.0, 0.0)
         self.alpha = self.arbitration.initial_alpha()
         self.predictor.reset()

@@ -124,6 +124,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import ConfigError
+from cosurg.validate import as_point_mm, as_points_mm
 
 FloatArray = NDArray[np.float64]
 
@@ -344,14 +345,9 @@ class SimulatedParticipant:
             seed: seed of this trial's ``np.random.Generator``.
         """
         p = self.params
-        ref = np.asarray(reference_mm, dtype=np.float64)
-        start = np.asarray(start_mm, dtype=np.float64)
-        target = np.asarray(target_mm, dtype=np.float64)
-        if ref.ndim != 2 or ref.shape[1] != 3 or not np.all(np.isfinite(ref)):
-            raise ConfigError(f"reference_mm must be a finite (M, 3) array, got shape {ref.shape}")
-        for name, v in (("start_mm", start), ("target_mm", target)):
-            if v.shape != (3,) or not np.all(np.isfinite(v)):
-                raise ConfigError(f"{name} must be a finite (3,) array, got {v}")
+        ref = as_points_mm(reference_mm, "simulated participant reference_mm")
+        start = as_point_mm(start_mm, "simulated participant start_mm")
+        target = as_point_mm(target_mm, "simulated participant target_mm")
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ConfigError(f"period_s must be > 0, got {period_s}")
         ref = perceived_path(ref)

@@ -178,7 +178,7 @@ class CRTKArm(RobotBackend):
                 left = end - time.monotonic()
                 if left <= 0.0:
                     return False
-                self._cv.wait(left)
+                self._cv.wait(min(left, 0.002))  # conditions on time (silence) need polling
             return True
 
     def _connect(self, timeout: float) -> None:
@@ -189,6 +189,16 @@ class CRTKArm(RobotBackend):
             raise RobotError(f"no CRTK arm at {self.ns}: no {', '.join(missing)} within "
                              f"{timeout:g} s (is 'cosurg serve-crtk' or the dVRK console running"
                              " on this ROS master / domain?)")
+        # Commands published before the arm's subscribers are connected are lost (ROS 1).
+        cmds = [f"{self.ns}/{c}" for c in ("servo_cp", "servo_jp", "move_jp", "jaw/servo_jp",
+                                           "state_command")]
+        end = time.monotonic() + timeout
+        while any(self.t.subscribers(c) == 0 for c in cmds):
+            if time.monotonic() > end:
+                missing = [c for c in cmds if self.t.subscribers(c) == 0]
+                raise RobotError(f"{self.ns}: the arm does not subscribe to {', '.join(missing)}"
+                                 f" within {timeout:g} s")
+            time.sleep(0.01)
         self._snapshot()
         self._resync()
 
@@ -198,15 +208,20 @@ class CRTKArm(RobotBackend):
             self._snap_q = self._js[1].copy()
             self._snap_T = self._cp[1].copy()
 
-    def _resync(self) -> None:
-        """Restart the command from where the arm is (its setpoint, else measured)."""
+    def _resync(self, goal: bool = True) -> None:
+        """Restart the setpoint (and the goal) from where the arm is (its setpoint, else measured).
+
+        After a hold only the setpoint restarts: the last command's goal is kept, and
+        the rate limit takes the arm there from where it is.
+        """
         with self._cv:
             src = self._sp if self._sp is not None else self._js
             q = src[1].copy() if src is not None else self._snap_q.copy()
         q = np.clip(q, self._lo, self._hi)
-        self._goal[:] = q
         self._setpoint[:] = q
-        self._move = None
+        if goal:
+            self._goal[:] = q
+            self._move = None
 
     @property
     def operating_state(self) -> tuple[str, bool, bool]:
@@ -296,7 +311,7 @@ class CRTKArm(RobotBackend):
                             1e3 * (time.monotonic() - self.hold_started_s))
                 self.holding = False
                 self._snapshot()
-                self._resync()
+                self._resync(goal=False)
             return dt
         self._update_setpoint(dt)  # the per-period rate limit, before sending
         sp = self._setpoint.copy()
@@ -369,6 +384,8 @@ class CRTKArm(RobotBackend):
                    and self._cp[0] >= self._js[0], 0.1)
         self._snapshot()
         self.holding = False
+        self._goal[:] = q  # _require_ready may have re-synced to where the arm was
+        self._setpoint[:] = q
 
     def _close(self) -> None:
         self.t.close()

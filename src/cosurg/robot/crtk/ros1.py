@@ -63,6 +63,7 @@ class Ros1Transport:
                     raise RobotError(f"ROS 1: cannot start a node ({err}); is a master running"
                                      f" at {os.environ.get('ROS_MASTER_URI')}?") from err
         self._topics: list[Any] = []
+        self._pubs: dict[str, Any] = {}
 
     def now(self) -> float:
         return float(self._rospy.get_time())
@@ -72,6 +73,7 @@ class Ros1Transport:
         cls = self._cls[kind]
         pub = rospy.Publisher(topic, cls, queue_size=10, latch=latched, tcp_nodelay=True)
         self._topics.append(pub)
+        self._pubs[topic] = pub
         Time = rospy.Time
 
         def publish(stamp: float, *p: Any) -> None:
@@ -100,6 +102,10 @@ class Ros1Transport:
 
         return publish
 
+    def subscribers(self, topic: str) -> int:
+        pub = self._pubs.get(topic)
+        return 0 if pub is None or not pub.impl else int(pub.get_num_connections())
+
     def subscribe(self, topic: str, kind: str, callback: Callable[..., Any]) -> None:
         def cb(m: Any) -> None:
             stamp = m.header.stamp.to_sec()
@@ -124,6 +130,7 @@ class Ros1Transport:
         for t in self._topics:
             t.unregister()
         self._topics.clear()
+        self._pubs.clear()
 
 
 class CrtkRos1PSM(CRTKArm):

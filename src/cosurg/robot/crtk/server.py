@@ -343,7 +343,13 @@ def add_arguments(p: Any) -> None:
 
 def run_from_args(args: Any) -> int:
     """Serve with parsed :func:`add_arguments` options; logs to stderr."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    # Our own handler: rospy reconfigures the root logger when its node starts.
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(asctime)s %(name)s: %(message)s"))
+    root = logging.getLogger("cosurg")
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    root.propagate = False
     serve(args.ros, args.namespace, args.backend, args.rate_hz, args.fault_after_commands,
           args.enabled, args.duration_s)
     return 0

@@ -36,6 +36,10 @@ class Transport(Protocol):
         """A function ``publish(stamp, *payload)`` for ``topic``."""
         ...
 
+    def subscribers(self, topic: str) -> int:
+        """How many subscribers this transport's publisher on ``topic`` has (0 if none)."""
+        ...
+
     def subscribe(self, topic: str, kind: str, callback: Callable[..., Any]) -> None:
         """Call ``callback(stamp, *payload)`` for every message on ``topic``."""
         ...

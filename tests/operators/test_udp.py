@@ -436,3 +436,43 @@ def test_the_readme_sender_example_streams_valid_samples():
         assert s.position_mm[0] == 50.0 * math.sin(s.t_device_s) and s.position_mm[1] == 0.0
     finally:
         src.close()
+
+
+def test_the_replay_tool_streams_a_file_over_udp(tmp_path):
+    """``python -m cosurg.operators.udp FILE`` in a real subprocess, received here."""
+    import subprocess
+    import sys
+
+    f = tmp_path / "line.csv"
+    f.write_text("t,x,y,z\n0,0,0,0\n0.3,30,0,-3\n")
+    src = UDPSource(port=0)
+    src.open()
+    try:
+        seen = []
+        p = subprocess.Popen(
+            [sys.executable, "-m", "cosurg.operators.udp", str(f), "--port", str(src.port)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        while p.poll() is None:
+            s = src.latest()
+            if s is not None and (not seen or s.seq != seen[-1].seq):
+                seen.append(s)
+            time.sleep(0.002)
+        out = p.stdout.read()
+        n = int(out.split()[1])
+        c = wait_received(src, n)
+        assert p.returncode == 0 and c["received"] == n and c["accepted"] + c["flood_dropped"] == n
+        assert src.latest().position_mm.tolist() == [30.0, 0.0, -3.0]
+        assert seen[0].start and not seen[-1].start and all(s.engaged for s in seen)
+        for s in seen:  # every sample is on the file's line
+            x, y, z = s.position_mm
+            assert y == 0.0 and abs(z + x / 10.0) < 1e-9 and 0.0 <= x <= 30.0
+    finally:
+        src.close()
+    bad = subprocess.run(
+        [sys.executable, "-m", "cosurg.operators.udp", str(tmp_path / "none.csv")],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "no such replay file" in bad.stderr

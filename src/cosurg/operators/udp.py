@@ -199,6 +199,7 @@ class UDPSource:
         self._sample: RawSample | None = None
         self._unread = False
         self._returned: RawSample | None = None
+        self.error: str | None = None
         self._counts = dict.fromkeys(("received", "valid", "resyncs", *REJECTIONS), 0)
 
     @property
@@ -283,6 +284,12 @@ class UDPSource:
     # -- receiver thread ------------------------------------------------------------------
 
     def _run(self) -> None:
+        try:
+            self._receive()
+        except Exception as exc:  # a bug, not the network: stop (a dropout) and say why
+            self.error = f"udp receiver stopped: {type(exc).__name__}: {exc}"
+
+    def _receive(self) -> None:
         sock = self._sock
         assert sock is not None and self._wake is not None
         wake_fd = self._wake[0]
@@ -414,3 +421,70 @@ class UDPSender:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def stream_file(
+    file: str,
+    host: str = "127.0.0.1",
+    port: int = DEFAULT_PORT,
+    rate_hz: float = 100.0,
+    *,
+    start: bool = True,
+) -> int:
+    """Send a ``t,x,y,z`` CSV (device frame, mm) over UDP in real time, clutch engaged.
+
+    The replay tool: ``python -m cosurg.operators.udp FILE [--port 9870] [--rate-hz 100]``.
+    Samples are the file interpolated at ``rate_hz`` (as :class:`ReplaySource` plays it); with
+    ``start`` the first 50 ms also carry the start button. Returns the datagrams sent.
+
+    Raises:
+        DataError: the file is missing or malformed.
+    """
+    from cosurg.operators.replay import ReplaySource
+
+    if not (math.isfinite(rate_hz) and rate_hz > 0.0):
+        raise ConfigError(f"udp stream rate_hz: expected a finite rate > 0 Hz, got {rate_hz}")
+    replay = ReplaySource(file)
+    n = 0
+    with UDPSender(host, port, seq=int(time.monotonic() * 1e5)) as tx:
+        replay.open()
+        t0 = t_next = time.monotonic()
+        while True:
+            s = replay.latest()
+            assert s is not None
+            tx.send(s.position_mm, start=start and t_next - t0 < 0.05)
+            n += 1
+            if replay.finished:
+                return n
+            t_next += 1.0 / rate_hz
+            time.sleep(max(t_next - time.monotonic(), 0.0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m cosurg.operators.udp FILE``: stream a hand trajectory to ``cosurg live``."""
+    import argparse
+    import sys
+
+    from cosurg.errors import CosurgError
+
+    ap = argparse.ArgumentParser(
+        prog="python -m cosurg.operators.udp",
+        description="Stream a t,x,y,z CSV (device frame, mm) to cosurg live --device udp.",
+    )
+    ap.add_argument("file")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT)
+    ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--no-start", action="store_true", help="do not press start at first")
+    a = ap.parse_args(argv)
+    try:
+        n = stream_file(a.file, a.host, a.port, a.rate_hz, start=not a.no_start)
+    except CosurgError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"sent {n} samples to {a.host}:{a.port}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

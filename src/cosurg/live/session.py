@@ -144,6 +144,7 @@ class SessionResult:
     n_aborted: int
     answered: bool
     url: str
+    report_path: Path | None = None
 
 
 def participant_index(pid: str) -> int:
@@ -545,6 +546,7 @@ def run_session(
         if cfg.questionnaire and viewer is not None:
             answered = _questionnaire(store, cfg, viewer, stop, phase)
         store.finish(time.perf_counter() - t_wall)
+        report = _report(store, study, cfg.out_dir, time.perf_counter() - t_wall, log)
         return SessionResult(
             store.path,
             n_total,
@@ -552,6 +554,7 @@ def run_session(
             n_aborted,
             answered,
             viewer.url if viewer is not None else "",
+            report,
         )
     finally:
         sys.setswitchinterval(old_switch)
@@ -601,12 +604,31 @@ def _commit(
         scheduler=res.scheduler,
         switch_interval_s=_SWITCH_INTERVAL_S,
     )
-    counters = getattr(device, "counters", None)
+    counters = getattr(device, "trial_counters", None)
     if callable(counters):
         stats["device_counters"] = {k: int(v) for k, v in counters().items()}
     store.commit_trial(
         plan.id, samples, outcome, stats, status="aborted" if res.aborted else "done"
     )
+
+
+def _report(
+    store: Any, study: Any, out: Path, wall_s: float, log: Callable[[str], None]
+) -> Path | None:
+    """``OUT/report.html``: the study report of this database (``cosurg study``'s)."""
+    from cosurg.study.paths import learn_paths
+    from cosurg.study.report import ReportInputs, build_report
+
+    try:
+        learned = learn_paths(study, out / "cache")
+        path = build_report(
+            ReportInputs.from_store(store, study, learned, wall_s), out / "report.html"
+        )
+    except CosurgError as exc:  # e.g. too few trials for the statistics
+        log(f"cosurg live: report not written ({exc})")
+        return None
+    log(f"cosurg live: report {path}")
+    return Path(path)
 
 
 def _questionnaire(

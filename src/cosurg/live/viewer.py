@@ -268,28 +268,13 @@ class Viewer:
         ws = self.workspace
         c = self._box_centre_m()
         size = np.asarray(ws.hi_mm - ws.lo_mm, dtype=np.float64) / 1000.0
-        s.add_grid(
-            "/floor",
-            width=0.4,
-            height=0.4,
-            cell_size=0.02,
-            position=(c[0], c[1], c[2] - size[2] / 2 - 0.0005),
-        )
+        s.configure_default_lights(True, cast_shadow=False)
         s.add_box(
             "/workspace",
             color=(120, 160, 220),
             dimensions=tuple(size),
             wireframe=True,
             position=tuple(c),
-        )
-        s.add_box(
-            "/workspace_fill",
-            color=(120, 160, 220),
-            dimensions=tuple(size),
-            opacity=0.06,
-            position=tuple(c),
-            cast_shadow=False,
-            receive_shadow=False,
         )
         s.add_icosphere("/rcm", radius=0.004, color=(255, 140, 0))
         s.add_label("/rcm/label", "RCM", position=(0.0, 0.0, 0.01))

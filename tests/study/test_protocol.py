@@ -68,7 +68,7 @@ def test_default_design_is_the_papers() -> None:
             blocks = [p.mode for p in mine if p.task == task][::4]
             assert tuple(blocks) == mode_order(int(pid[1:]) - 1)  # same row in both tasks
             for mode in MODES:
-                paths = [p.trial for p in mine if p.task == task and p.mode == mode]
+                paths = [p.path for p in mine if p.task == task and p.mode == mode]
                 assert sorted(paths) == [1, 2, 3, 4]
                 # Blocks are contiguous: 4 trials of one mode in a row.
                 idx = [i for i, p in enumerate(mine) if p.task == task and p.mode == mode]
@@ -80,9 +80,9 @@ def test_trial_order_is_seeded_and_varies() -> None:
     b = design(StudyConfig(seed=3))
     c = design(StudyConfig(seed=4))
     assert a == b
-    assert [p.trial for p in a] != [p.trial for p in c]
+    assert [p.path for p in a] != [p.path for p in c]
     # Not the same permutation in every block.
-    orders = {tuple(p.trial for p in a if (p.participant, p.task, p.mode) == k) for k in
+    orders = {tuple(p.path for p in a if (p.participant, p.task, p.mode) == k) for k in
               {(p.participant, p.task, p.mode) for p in a}}  # fmt: skip
     assert len(orders) > 5
 
@@ -91,13 +91,13 @@ def test_seeds_depend_only_on_the_trial_identity() -> None:
     full = design(StudyConfig(participants=5, seed=11))
     # Fewer participants, fewer tasks, other paths: the shared trials keep their seeds.
     small = design(StudyConfig(participants=2, seed=11, tasks=(2,), paths=(3, 1)))
-    by_key = {(p.participant, p.task, p.mode, p.trial): p.seed for p in full}
+    by_key = {(p.participant, p.task, p.mode, p.path): p.seed for p in full}
     for p in small:
-        assert p.seed == by_key[(p.participant, p.task, p.mode, p.trial)]
+        assert p.seed == by_key[(p.participant, p.task, p.mode, p.path)]
     seeds = [p.seed for p in full]
     assert len(set(seeds)) == len(seeds)
     assert all(0 <= s < 2**32 for s in seeds)
-    # Independently recomputed: SeedSequence(seed, spawn_key=(0, p, task, mode, trial)).
+    # Independently recomputed: SeedSequence(seed, spawn_key=(0, p, task, mode, path)).
     ss = np.random.SeedSequence(11, spawn_key=(0, 1, 2, MODES.index("auto"), 3))
     assert trial_seed(11, 1, 2, "auto", 3) == int(ss.generate_state(1, np.uint32)[0])
 
@@ -106,7 +106,7 @@ def test_seeds_depend_only_on_the_trial_identity() -> None:
 def test_design_property(seed: int, n: int) -> None:
     plans = design(StudyConfig(participants=n, seed=seed, paths=(2, 4)))
     assert len(plans) == n * 2 * 3 * 2
-    assert len({(p.participant, p.task, p.mode, p.trial) for p in plans}) == len(plans)
+    assert len({(p.participant, p.task, p.mode, p.path) for p in plans}) == len(plans)
 
 
 def test_config_validation_and_dict() -> None:
@@ -125,4 +125,4 @@ def test_config_validation_and_dict() -> None:
         StudyConfig(irl=replace(cfg.irl, estimator="sampled"))
     d = cfg.to_dict()
     assert d["participants"] == 5 and d["seed"] == 0
-    assert d["task"]["disturbance_t_s"] == 3.0 and d["irl"]["estimator"] == "exact"
+    assert d["task_config"]["disturbance_t_s"] == 3.0 and d["irl"]["estimator"] == "exact"

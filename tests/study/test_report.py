@@ -13,12 +13,16 @@ import numpy as np
 import pytest
 
 from cosurg.errors import CosurgError
+from cosurg.lfd import IRLHistory, IRLSummary
+from cosurg.planning import SmoothingComparison
+from cosurg.study.findings import evaluate_findings
+from cosurg.study.paths import IRLRun, LearnedPath
 from cosurg.study.report import (
     SECTIONS,
     LikertAnswer,
     ReportInputs,
+    Representative,
     build_report,
-    evaluate_findings,
 )
 
 MODES = ("none", "simple", "auto")
@@ -49,7 +53,7 @@ def make_trials(seed: int = 0, auto_shift_task2: float = -40.0) -> list[dict[str
     for p in range(1, 6):
         for task in (1, 2):
             for mode in MODES:
-                for trial in range(1, 5):
+                for path in range(1, 5):
                     order += 1
                     pe = base[mode] if mode != "auto" or task == 1 else 60.0 + auto_shift_task2
                     ct = 12.0 if mode == "simple" else 9.0
@@ -58,7 +62,7 @@ def make_trials(seed: int = 0, auto_shift_task2: float = -40.0) -> list[dict[str
                             "participant": f"P{p}",
                             "task": task,
                             "mode": mode,
-                            "trial": trial,
+                            "path": path,
                             "order": order,
                             "success": True,
                             "completion_time_s": ct + rng.normal(0.0, 0.5),
@@ -79,22 +83,25 @@ def make_trials(seed: int = 0, auto_shift_task2: float = -40.0) -> list[dict[str
     return rows
 
 
-def make_history(n: int, converge_at: int, rng: np.random.Generator) -> np.ndarray:
+def make_history(n: int, converge_at: int, rng: np.random.Generator) -> IRLHistory:
     ep = np.arange(1, n + 1, dtype=np.float64)
     ret = np.where(ep < converge_at, -20.0 + 30.0 * ep / converge_at, 10.0)
     ret = ret + rng.normal(0.0, 0.05, n)
-    return np.column_stack([ep, ret, np.exp(-ep / converge_at), 1e-3 * ep])
+    return IRLHistory(ep, ret, np.exp(-ep / converge_at), 1e-3 * ep, np.full(n, 0.9),
+                      np.ones(n, bool))  # fmt: skip
 
 
-def summary(success: float, conv: int, est: str) -> dict[str, Any]:
-    return {
-        "success_rate": success,
-        "reached_target": True,
-        "demo_match": 0.9,
-        "convergence_episode": conv,
-        "wall_s": 1.5,
-        "estimator": est,
-    }
+def summary(success: float, conv: int, est: str, algo: str = "deep") -> IRLSummary:
+    return IRLSummary(algo=algo, estimator=est, success_rate=success, reached_target=True,
+                      demo_match=0.9, paper_return=0, convergence_episode=conv, wall_s=1.5,
+                      updates=conv, demo_cells=40)  # fmt: skip
+
+
+def with_summary(lp: LearnedPath, est: str, algo: str, **changes: Any) -> LearnedPath:
+    """``lp`` with one run's summary changed."""
+    runs = dict(lp.runs(est))
+    runs[algo] = IRLRun(dataclasses.replace(runs[algo].summary, **changes), runs[algo].history)
+    return dataclasses.replace(lp, **{est: runs})
 
 
 def make_inputs(**changes: Any) -> ReportInputs:
@@ -122,40 +129,46 @@ def make_inputs(**changes: Any) -> ReportInputs:
             "n_trials": 120,
         },
         trials=make_trials(),
-        irl={
-            1: {
-                "exact": {"deep": summary(0.8, 30, "exact"), "linear": summary(0.9, 60, "exact")},
+        paths={
+            1: LearnedPath(
+                index=1,
+                cache_key="k",
+                reference_mm=smooth + 0.5,
+                raw_mm=raw,
+                planned_mm=smooth,
+                reached=True,
+                curvature=SmoothingComparison(linear_mm=0.2, cubic_mm=0.6, conv_cubic_mm=1.4),
+                exact={
+                    "deep": IRLRun(summary(0.8, 30, "exact"), make_history(30, 10, rng)),
+                    "linear": IRLRun(
+                        summary(0.9, 60, "exact", "linear"), make_history(60, 20, rng)
+                    ),
+                },  # fmt: skip
                 # Deep converges at 500, linear at 4000: the convergence finding holds.
                 # Success 50% / 90%: below the paper's 68.9% for deep, so not reproduced.
-                "sampled": {
-                    "deep": summary(0.5, 500, "sampled"),
-                    "linear": summary(0.9, 4000, "sampled"),
-                },
-                "histories": {
-                    "deep": make_history(5000, 500, rng),
-                    "linear": make_history(5000, 4000, rng),
-                },
-            }
+                sampled={
+                    "deep": IRLRun(summary(0.5, 500, "sampled"), make_history(5000, 500, rng)),
+                    "linear": IRLRun(
+                        summary(0.9, 4000, "sampled", "linear"), make_history(5000, 4000, rng)
+                    ),
+                },  # fmt: skip
+            )
         },
-        planning={
-            1: {
-                "raw_mm": raw,
-                "smooth_mm": smooth,
-                "reference_mm": smooth + 0.5,
-                "curvature_mm": {"linear": 0.2, "cubic": 0.6, "conv_cubic": 1.4},
-            }
-        },
-        representative={
-            "participant": "P3",
-            "trial": 2,
-            "disturbance_t_s": 3.0,
-            "t": t,
-            "alpha": alpha,
-            "rule": rule,
-            "measured": measured,
-            "reference": smooth + 0.5,
-            "planned": smooth,
-        },
+        representative=Representative(
+            participant="P3",
+            task=2,
+            mode="auto",
+            path=2,
+            trial_id=1,
+            disturbance_t_s=3.0,
+            t=t,
+            alpha=alpha,
+            rule=rule,
+            measured=measured,
+            hand=measured,
+            reference_mm=smooth + 0.5,
+            planned_mm=smooth,
+        ),
         questionnaire=[],
     )
     return dataclasses.replace(inputs, **changes)
@@ -293,9 +306,10 @@ def test_questionnaire_with_answers(tmp_path: Path) -> None:
     answers = [
         LikertAnswer("H1", "auto", 4, "performance", 5),
         LikertAnswer("H2", "auto", 4, "performance", 4),
-        {"participant": "H1", "mode": "none", "trial": 4, "statement": "efficiency", "score": 2},
-    ]
-    inputs = make_inputs(irl={}, planning={}, representative={}, questionnaire=answers)
+        {"participant": "H1", "mode": "none", "after_trials": 4, "statement": "efficiency",
+         "score": 2},
+    ]  # fmt: skip
+    inputs = make_inputs(paths={}, representative=None, questionnaire=answers)
     _, doc = parse(build_report(inputs, tmp_path))
     q = doc.sections["questionnaire"]
     assert "no questionnaire data" not in q
@@ -306,25 +320,23 @@ def test_questionnaire_with_answers(tmp_path: Path) -> None:
 def test_findings_follow_the_data() -> None:
     # Remove the task-2 path-error effect: "auto < none in both tasks" no longer holds.
     inputs = make_inputs(trials=make_trials(auto_shift_task2=0.0))
-    rows = {f.finding: f for f in evaluate_findings(inputs)}
+    rows = {f.finding: f for f in evaluate_findings(inputs.numbers())}
     (both,) = [f for k, f in rows.items() if k.startswith(PATH_VS_NONE)]
     assert both.verdict == "not reproduced"
     assert "task 2" in both.this_run
     # Reversed curvature ordering and slow deep IRL.
-    irl = make_inputs().irl
-    irl[1]["sampled"]["deep"]["convergence_episode"] = 5000
-    planning = make_inputs().planning
-    planning[1]["curvature_mm"] = {"linear": 0.2, "cubic": 1.6, "conv_cubic": 1.4}
+    lp = with_summary(make_inputs().paths[1], "sampled", "deep", convergence_episode=5000)
+    lp = dataclasses.replace(lp, curvature=SmoothingComparison(0.2, 1.6, 1.4))
     found = {f.finding.split(" ")[0]: f.verdict for f in evaluate_findings(
-        make_inputs(irl=irl, planning=planning)
+        make_inputs(paths={1: lp}).numbers()
     )}  # fmt: skip
     assert found["Deep"] == "not reproduced"
     assert found["Convolution"] == "not reproduced"
 
 
 def test_missing_data_is_not_testable(tmp_path: Path) -> None:
-    inputs = make_inputs(trials=[], irl={}, planning={}, representative={})
-    findings = evaluate_findings(inputs)
+    inputs = make_inputs(trials=[], paths={}, representative=None)
+    findings = evaluate_findings(inputs.numbers())
     assert [f.verdict for f in findings] == ["not testable"] * len(findings)
     text, doc = parse(build_report(inputs, tmp_path / "sub" / "r.html"))
     assert doc.h2 == [title for _, title in SECTIONS]
@@ -332,10 +344,11 @@ def test_missing_data_is_not_testable(tmp_path: Path) -> None:
 
 
 def test_bad_representative_is_a_data_error(tmp_path: Path) -> None:
-    rep = dict(make_inputs().representative)
-    rep["alpha"] = rep["alpha"][:-1]
+    good = make_inputs().representative
+    assert good is not None
+    rep = dataclasses.replace(good, alpha=good.alpha[:-1])
     with pytest.raises(CosurgError, match="alpha"):
-        build_report(make_inputs(irl={}, planning={}, representative=rep), tmp_path)
+        build_report(make_inputs(paths={}, representative=rep), tmp_path)
 
 
 def test_likert_answer_accepts_valid() -> None:
@@ -353,7 +366,7 @@ def test_likert_answer_accepts_valid() -> None:
         ("score", True),
         ("statement", "comfort"),
         ("mode", "manual"),
-        ("trial", 0),
+        ("after_trials", 0),
         ("participant", ""),
     ],
 )
@@ -361,10 +374,31 @@ def test_likert_answer_rejects(field: str, value: object) -> None:
     good: dict[str, Any] = {
         "participant": "P1",
         "mode": "auto",
-        "trial": 2,
+        "after_trials": 2,
         "statement": "performance",
         "score": 4,
     }
     good[field] = value
     with pytest.raises(CosurgError, match=field):
         LikertAnswer(**good)
+
+
+@pytest.mark.parametrize("name", ["learning_curves", "planned_path"])
+def test_path_figures_return_figures(name: str) -> None:
+    from matplotlib.figure import Figure
+
+    from cosurg.study import figures
+
+    lp = make_inputs().paths[1]
+    assert isinstance(getattr(figures, name)(lp), Figure)
+
+
+def test_trial_figures_return_figures() -> None:
+    from matplotlib.figure import Figure
+
+    from cosurg.study import figures
+
+    inputs = make_inputs()
+    assert inputs.representative is not None
+    assert isinstance(figures.representative_trial(inputs.representative), Figure)
+    assert isinstance(figures.metrics_by_mode(inputs.trials, {}), Figure)

@@ -18,8 +18,8 @@ from cosurg.study.stats import (
     friedman_wilcoxon,
     kendalls_w,
     kruskal_dunn,
+    metric_summary,
     rank_biserial_paired,
-    summarise,
 )
 
 
@@ -227,14 +227,14 @@ def make_rows(seed: int = 0) -> list[dict[str, object]]:
     rows: list[dict[str, object]] = []
     for task in (1, 2):
         for participant in ("P1", "P2", "P3", "P4"):
-            for trial in range(3):
+            for path in range(3):
                 for shift, mode in enumerate(("none", "simple", "auto")):
                     rows.append(
                         {
                             "participant": participant,
                             "task": task,
                             "mode": mode,
-                            "trial": trial,
+                            "path": path,
                             "path_error": float(rng.normal(10 - 3 * shift, 1)),
                             "ldlj": float(rng.normal(-8, 1)),
                         }
@@ -244,17 +244,17 @@ def make_rows(seed: int = 0) -> list[dict[str, object]]:
 
 def test_summarise_matches_grouped_calls_and_row_order():
     rows = make_rows()
-    s = summarise(rows, 2, "path_error")
+    s = metric_summary(rows, 2, "path_error")
     mine = [r for r in rows if r["task"] == 2]
     groups = {m: [r["path_error"] for r in mine if r["mode"] == m] for m in stats.DEFAULT_MODES}
     assert s.kruskal == kruskal_dunn(groups)
-    blocks = sorted({(r["participant"], r["trial"]) for r in mine})
+    blocks = sorted({(r["participant"], r["path"]) for r in mine})
     table = [
         [
             next(
                 r["path_error"]
                 for r in mine
-                if (r["participant"], r["trial"]) == b and r["mode"] == m
+                if (r["participant"], r["path"]) == b and r["mode"] == m
             )
             for m in stats.DEFAULT_MODES
         ]
@@ -266,7 +266,7 @@ def test_summarise_matches_grouped_calls_and_row_order():
         assert (g.n, g.median, g.q1, g.q3) == (12, med, q1, q3)
     assert (s.task, s.metric) == ("2", "path_error")
     shuffled = rows[::-1]
-    assert summarise(shuffled, "2", "path_error") == s
+    assert metric_summary(shuffled, "2", "path_error") == s
 
 
 def test_analyse_every_task_and_metric():
@@ -284,20 +284,20 @@ def test_analyse_every_task_and_metric():
 def test_summarise_bad_rows():
     rows = make_rows()
     with pytest.raises(DataError, match="more than once"):
-        summarise(rows + [dict(rows[0])], 1, "path_error")
+        metric_summary(rows + [dict(rows[0])], 1, "path_error")
     with pytest.raises(DataError, match="completion_time"):
-        summarise(rows, 1, "completion_time")
+        metric_summary(rows, 1, "completion_time")
     with pytest.raises(DataError, match="at least 2 modes"):
-        summarise([r for r in rows if r["mode"] == "auto"], 1, "path_error")
-    with pytest.raises(DataError, match="participant, task, mode, trial"):
-        summarise([{"task": 1, "mode": "auto"}], 1, "ldlj")
+        metric_summary([r for r in rows if r["mode"] == "auto"], 1, "path_error")
+    with pytest.raises(DataError, match="participant, task, mode, path"):
+        metric_summary([{"task": 1, "mode": "auto"}], 1, "ldlj")
 
 
 def test_summarise_nan_values_are_counted():
     rows = make_rows()
     rows[0]["path_error"] = math.nan  # task 1, P1, trial 0, none
     rows[1]["path_error"] = None  # task 1, P1, trial 0, simple
-    s = summarise(rows, 1, "path_error")
+    s = metric_summary(rows, 1, "path_error")
     assert s.kruskal.n == 34 and "2 NaN" in s.kruskal.note
     assert s.friedman.n == 11 and "1 incomplete" in s.friedman.note
     assert s.groups[0].n == 11

@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 
 from cosurg.errors import CosurgError, StoreError
-from cosurg.study.store import BATCH_TICKS, SCHEMA_VERSION, StudyStore, export
+from cosurg.study.export import export
+from cosurg.study.store import BATCH_TICKS, SCHEMA_VERSION, StudyStore
 
 
 def _design(n: int = 3) -> list[dict[str, Any]]:
     modes = ("none", "simple", "auto")
     return [
-        {"id": i + 1, "participant": "P1", "task": 1, "mode": modes[i % 3], "trial": 1 + i // 3,
+        {"id": i + 1, "participant": "P1", "task": 1, "mode": modes[i % 3], "path": 1 + i // 3,
          "order": i + 1, "seed": 1000 + i}
         for i in range(n)
     ]  # fmt: skip
@@ -56,7 +57,7 @@ def test_round_trip(tmp_path: Path) -> None:
     with StudyStore.open(db) as store:
         assert store.study()["config"] == {"participants": 1, "seed": 7, "nested": {"a": [1, 2]}}
         assert store.study()["seed"] == 7
-        assert store.participants() == [{"id": "P1", "idx": 0,
+        assert store.participants() == [{"id": "P1", "idx": 0, "kind": "simulated",
                                          "params": {"delay_s": 0.2, "name": "P1"}}]  # fmt: skip
         paths = store.paths()
         np.testing.assert_array_equal(
@@ -169,7 +170,10 @@ def test_export_csv(tmp_path: Path) -> None:
     db, rec = _filled(tmp_path)
     files = export(db, "csv", tmp_path / "out")
     assert [f.name for f in files] == [
-        "participants.csv", "trials.csv", "questionnaire.csv", "samples.csv"
+        "participants.csv",
+        "trials.csv",
+        "questionnaire.csv",
+        "samples.csv",
     ]
     with (tmp_path / "out" / "trials.csv").open() as f:
         trials = list(csv.DictReader(f))
@@ -230,3 +234,51 @@ def test_questionnaire_answers_round_trip_and_are_checked(tmp_path: Path) -> Non
     out = export(db, "csv", tmp_path / "csv")
     rows = list(csv.DictReader((tmp_path / "csv" / "questionnaire.csv").open()))
     assert [r["score"] for r in rows] == ["5", "2"] and len(out) == 4  # auto before none
+
+
+def test_older_schema_is_refused_in_one_line(tmp_path: Path) -> None:
+    """A schema-1 database (before the path/after_trials renames) gives a clear error."""
+    old = tmp_path / "old.db"
+    _create(old).close()
+    with sqlite3.connect(old) as c:
+        c.execute("PRAGMA user_version=1")
+    with pytest.raises(StoreError) as err:
+        StudyStore.open(old)
+    msg = str(err.value)
+    assert "\n" not in msg and "schema version 1" in msg and "older cosurg" in msg
+    assert f"reads version {SCHEMA_VERSION}" in msg and SCHEMA_VERSION == 2
+
+
+def test_live_session_columns(tmp_path: Path) -> None:
+    """participants.kind, the 'aborted' status, live_stats and the optional held field."""
+    db = tmp_path / "live.db"
+    ref = np.linspace(0.0, 1.0, 12).reshape(4, 3)
+    paths = {1: {"cache_key": "k", "reference_mm": ref, "planned_mm": ref, "raw_mm": ref}}
+    people = [("P1", {"name": "P1"}), ("H1", {"name": "H1"}, "live")]
+    design = [dict(r, participant=p) for r, p in zip(_design(2), ("P1", "H1"), strict=True)]
+    with pytest.raises(StoreError, match="kind 'robot'"):
+        StudyStore.create(tmp_path / "x.db", {}, 1, [("H1", {}, "robot")], [], paths)
+    rng = np.random.default_rng(0)
+    stats = {"period_error_s": {"p50": 1e-5, "p99": 2e-4, "max": 1e-3}, "missed": 3}
+    with StudyStore.create(db, {}, 1, people, design, paths) as store:
+        assert [p["kind"] for p in store.participants()] == ["simulated", "live"]
+        rec = dict(_record(30, rng), held=np.arange(30) % 7 == 0)
+        with pytest.raises(StoreError, match="held"):
+            store.commit_trial(2, dict(rec, held=rec["held"].astype(np.int8)), {})
+        with pytest.raises(StoreError, match="live_stats"):
+            store.commit_trial(2, rec, {}, live_stats={"p99": float("nan")})
+        with pytest.raises(StoreError, match="status"):
+            store.commit_trial(2, rec, {}, status="paused")
+        assert store.trials()[1]["status"] == "pending" and store.n_sample_rows() == 0
+        store.commit_trial(2, rec, {"n_ticks": 30}, live_stats=stats, status="aborted")
+        store.commit_trial(1, _record(30, rng), {"n_ticks": 30})
+    with StudyStore.open(db) as store:
+        assert [r["status"] for r in store.trials()] == ["done", "aborted"]
+        assert store.live_stats(2) == stats and store.live_stats(1) is None
+        np.testing.assert_array_equal(store.samples(2)["held"], rec["held"])
+        assert store.samples(2)["held"].dtype == np.bool_
+        assert [r["id"] for r in store.trials(status="done")] == [1]
+        with pytest.raises(StoreError, match="trial 2 is aborted"):
+            store.commit_trial(2, rec, {})
+    with sqlite3.connect(db) as c, pytest.raises(sqlite3.IntegrityError):
+        c.execute("UPDATE participants SET kind = 'robot' WHERE id = 'P1'")

@@ -13,6 +13,11 @@ pure and vectorised over samples.
 - :func:`prediction_error`, :func:`alpha_stats`: the LMS prediction error and the
   dominance-factor statistics of one trial.
 
+A metric that is *undefined* for a trial (too few samples for it, no motion, a flat
+spectrum) raises :class:`UndefinedMetricError`, a :class:`~cosurg.errors.DataError`;
+any other ``DataError`` is a bad input. :func:`cosurg.study.outcome.trial_outcome`
+stores the first kind as NULL and lets the second through.
+
 Reference: S. Balasubramanian, A. Melendez-Calderon, A. Roby-Brami, E. Burdet,
 "On the analysis of movement smoothness", J. NeuroEng. Rehabil. 12:112, 2015.
 """
@@ -26,10 +31,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import butter, sosfiltfilt
 
 from cosurg.errors import ConfigError, DataError
+from cosurg.validate import as_point_mm, as_points_mm
 
 __all__ = [
     "AlphaStats",
     "PathError",
+    "UndefinedMetricError",
     "alpha_stats",
     "completion_time",
     "distance_to_polyline",
@@ -73,13 +80,12 @@ class AlphaStats(NamedTuple):
     n_switches: int
 
 
+class UndefinedMetricError(DataError):
+    """The metric is undefined for this trial (too few samples, no motion, flat spectrum)."""
+
+
 def _positions(name: str, value: ArrayLike, min_len: int = 1) -> FloatArray:
-    a = np.asarray(value, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < min_len:
-        raise DataError(f"{name}: expected shape (N, 3) with N >= {min_len}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise DataError(f"{name}: contains NaN or inf")
-    return a
+    return as_points_mm(value, name, min_points=min_len)
 
 
 def _times(t: ArrayLike, n: int) -> FloatArray:
@@ -93,8 +99,12 @@ def _times(t: ArrayLike, n: int) -> FloatArray:
 
 def _signal(name: str, value: ArrayLike, min_len: int) -> FloatArray:
     a = np.asarray(value, dtype=np.float64)
-    if a.ndim != 1 or a.shape[0] < min_len:
+    if a.ndim != 1:
         raise DataError(f"{name}: expected shape (N,) with N >= {min_len}, got {a.shape}")
+    if a.shape[0] < min_len:
+        raise UndefinedMetricError(
+            f"{name}: expected shape (N,) with N >= {min_len}, got {a.shape}"
+        )
     if not np.all(np.isfinite(a)):
         raise DataError(f"{name}: contains NaN or inf")
     return a
@@ -190,9 +200,7 @@ def completion_time(positions: ArrayLike, t: ArrayLike, target: ArrayLike, radiu
     """
     p = _positions("positions", positions)
     tt = _times(t, p.shape[0])
-    c = np.asarray(target, dtype=np.float64)
-    if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise DataError(f"target: expected 3 finite coordinates [mm], got {target!r}")
+    c = as_point_mm(target, "target")
     r = _positive("radius", radius)
     q0 = p[:-1] - c
     dq = np.diff(p, axis=0)
@@ -272,7 +280,9 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = 5.0, order: 
         v = sosfiltfilt(sos, v, padtype="even", padlen=padlen)
     v_peak = float(np.max(np.abs(v)))
     if v_peak == 0.0:
-        raise DataError("speed: all zero, LDLJ is undefined for a movement with no motion")
+        raise UndefinedMetricError(
+            "speed: all zero, LDLJ is undefined for a movement with no motion"
+        )
     d2v = np.empty_like(v)
     d2v[1:-1] = v[2:] - 2.0 * v[1:-1] + v[:-2]
     d2v[0] = 2.0 * v[0] - 5.0 * v[1] + 4.0 * v[2] - v[3]
@@ -281,7 +291,7 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = 5.0, order: 
     duration = (v.shape[0] - 1) * h
     jerk_int = float(np.trapezoid(d2v * d2v, dx=h))
     if jerk_int == 0.0:
-        raise DataError("speed: constant profile, LDLJ is undefined (zero jerk)")
+        raise UndefinedMetricError("speed: constant profile, LDLJ is undefined (zero jerk)")
     return float(-np.log(duration**3 / v_peak**2 * jerk_int))
 
 
@@ -322,13 +332,15 @@ def sparc(
     mag = np.abs(np.fft.rfft(v, nfft))
     peak = float(np.max(mag))
     if peak == 0.0:
-        raise DataError("speed: all zero, SPARC is undefined for a movement with no motion")
+        raise UndefinedMetricError(
+            "speed: all zero, SPARC is undefined for a movement with no motion"
+        )
     freq = np.arange(mag.shape[0]) * (rate / nfft)
     keep = freq <= fc
     f_sel, m_sel = freq[keep], mag[keep] / peak
     above = np.flatnonzero(m_sel >= th)
     if above.size < 2:
-        raise DataError(
+        raise UndefinedMetricError(
             f"speed: fewer than 2 spectral bins below fc_hz={fc:g} Hz reach "
             f"amp_threshold={th:g}; SPARC is undefined (raise pad_level or fc_hz)"
         )

@@ -17,7 +17,7 @@ complete only for multiples of 6 participants. The order of the trials (paths)
 inside a block is a seeded permutation.
 
 Seeds. Every random choice is derived from the study seed by
-``np.random.SeedSequence(seed, spawn_key=(purpose, participant, task, mode[, trial]))``,
+``np.random.SeedSequence(seed, spawn_key=(purpose, participant, task, mode[, path]))``,
 a pure function of the trial's identity. Results therefore do not depend on the order
 in which trials are executed, on the number of worker processes, or on where a resumed
 run starts. The participants' parameters are ``sample_participants(n, seed)``.
@@ -36,8 +36,10 @@ from cosurg.lfd import IRLConfig
 from cosurg.task.trajectory_follow import TaskConfig
 
 __all__ = [
+    "LIKERT_STATEMENTS",
     "MODES",
     "TASKS",
+    "LikertAnswer",
     "StudyConfig",
     "TrialPlan",
     "balanced_latin_square",
@@ -63,8 +65,8 @@ class LikertAnswer:
     Attributes:
         participant: participant id.
         mode: the mode the answer is about (``none``, ``simple`` or ``auto``).
-        trial: number of trials done when answering (the horizontal axis of the
-            paper's Fig. 9), or the session index; >= 1.
+        after_trials: number of trials done when answering (the horizontal axis of
+            the paper's Fig. 9), or the session index; >= 1.
         statement: ``efficiency`` ('I could reach the target in one go') or
             ``performance`` ('I could follow the path').
         score: 1 (strongly disagree) .. 5 (strongly agree).
@@ -75,7 +77,7 @@ class LikertAnswer:
 
     participant: str
     mode: str
-    trial: int
+    after_trials: int
     statement: str
     score: int
 
@@ -86,8 +88,10 @@ class LikertAnswer:
             )
         if self.mode not in MODES:
             raise DataError(f"LikertAnswer.mode: expected one of {MODES}, got {self.mode!r}")
-        if not _is_int(self.trial) or self.trial < 1:
-            raise DataError(f"LikertAnswer.trial: expected an integer >= 1, got {self.trial!r}")
+        if not _is_int(self.after_trials) or self.after_trials < 1:
+            raise DataError(
+                f"LikertAnswer.after_trials: expected an integer >= 1, got {self.after_trials!r}"
+            )
         if self.statement not in LIKERT_STATEMENTS:
             raise DataError(
                 f"LikertAnswer.statement: expected one of {tuple(LIKERT_STATEMENTS)}, "
@@ -115,7 +119,7 @@ class StudyConfig:
         seed: study seed; every other seed is derived from it.
         paths: bundled demonstrations (1..4) used as trial paths, one trial each.
         tasks: tasks to run, a subset of (1, 2) (1 = no disturbance, 2 = disturbance).
-        task: the trial configuration (period, time limit, disturbance, ...).
+        task_config: the trial configuration (period, time limit, disturbance, ...).
         irl: configuration of the exact IRL runs; the deep one gives the planned path.
         curve_episodes_deep: Q-learning episodes of the sampled deep run (Fig. 6).
         curve_episodes_linear: Q-learning episodes of the sampled linear run (Fig. 6).
@@ -125,7 +129,7 @@ class StudyConfig:
     seed: int = 0
     paths: tuple[int, ...] = (1, 2, 3, 4)
     tasks: tuple[int, ...] = TASKS
-    task: TaskConfig = field(default_factory=TaskConfig)
+    task_config: TaskConfig = field(default_factory=TaskConfig)
     irl: IRLConfig = field(default_factory=IRLConfig)
     curve_episodes_deep: int = 1000
     curve_episodes_linear: int = 5000
@@ -173,7 +177,7 @@ class TrialPlan:
         participant: "P1".."Pn".
         task: 1 (no disturbance) or 2 (step disturbance).
         mode: "none", "simple" or "auto".
-        trial: bundled path index 1..4.
+        path: bundled path index 1..4 (the paper's "trial 1..4").
         order: 1-based position in the participant's session.
         seed: the trial's seed (uint32), a function of its identity only.
     """
@@ -182,7 +186,7 @@ class TrialPlan:
     participant: str
     task: int
     mode: str
-    trial: int
+    path: int
     order: int
     seed: int
 
@@ -229,9 +233,13 @@ def _seed_sequence(seed: int, *key: int) -> np.random.SeedSequence:
     return np.random.SeedSequence(int(seed), spawn_key=tuple(int(k) for k in key))
 
 
-def trial_seed(seed: int, participant_index: int, task: int, mode: str, trial: int) -> int:
-    """Seed of one trial (uint32): a hash of the study seed and the trial's identity."""
-    ss = _seed_sequence(seed, _PURPOSE_TRIAL, participant_index, task, MODES.index(mode), trial)
+def trial_seed(seed: int, participant_index: int, task: int, mode: str, path: int) -> int:
+    """Seed of one trial (uint32): a hash of the study seed and the trial's identity.
+
+    ``path`` is the bundled path index; the spawn key is unchanged by its rename from
+    ``trial``, so every seed is the same as before.
+    """
+    ss = _seed_sequence(seed, _PURPOSE_TRIAL, participant_index, task, MODES.index(mode), path)
     return int(ss.generate_state(1, np.uint32)[0])
 
 
@@ -252,7 +260,7 @@ def design(config: StudyConfig) -> tuple[TrialPlan, ...]:
         order = 0
         for task in config.tasks:
             for mode in mode_order(p):
-                for trial in _trial_order(config, p, task, mode):
+                for path in _trial_order(config, p, task, mode):
                     order += 1
                     plans.append(
                         TrialPlan(
@@ -260,9 +268,9 @@ def design(config: StudyConfig) -> tuple[TrialPlan, ...]:
                             participant=f"P{p + 1}",
                             task=task,
                             mode=mode,
-                            trial=trial,
+                            path=path,
                             order=order,
-                            seed=trial_seed(config.seed, p, task, mode, trial),
+                            seed=trial_seed(config.seed, p, task, mode, path),
                         )
                     )
     return tuple(plans)

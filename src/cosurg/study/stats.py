@@ -6,7 +6,7 @@ For each task and metric:
   **Dunn's multiple comparisons**: ``scikit_posthocs.posthoc_dunn(..., p_adjust="bonferroni")``,
   the adjustment of GraphPad Prism's "Dunn's multiple comparisons test". Effect sizes:
   epsilon² = H / ((n² - 1)/(n + 1)) overall, Cliff's delta per pair.
-- **Friedman** for the within-subject design, blocks being the (participant, trial) pairs
+- **Friedman** for the within-subject design, blocks being the (participant, path) pairs
   measured under every mode, with **Wilcoxon signed-rank** post-hoc tests (two-sided,
   ``zero_method="wilcox"``, scipy's ``method="auto"``; Bonferroni: p × number of pairs,
   capped at 1). Effect sizes: Kendall's W overall, matched-pairs rank-biserial per pair.
@@ -15,7 +15,8 @@ For each task and metric:
 Effect-size signs: for a pair (a, b), positive means a tends to be larger than b.
 
 Input is a long-form table: an iterable of mappings (e.g. dicts, ``sqlite3.Row``) with the
-keys ``participant``, ``task``, ``mode``, ``trial`` and one key per metric. Task and
+keys ``participant``, ``task``, ``mode``, ``path`` (the bundled path, the paper's
+"trial 1..4") and one key per metric. Task and
 participant labels are compared as strings. NaN or None metric values (a trial that
 never reached the target) are left out and counted in the result's ``note``.
 
@@ -53,7 +54,7 @@ __all__ = [
     "kruskal_dunn",
     "rank_biserial_paired",
     "stars",
-    "summarise",
+    "metric_summary",
 ]
 
 DEFAULT_MODES: tuple[str, ...] = ("none", "simple", "auto")
@@ -259,7 +260,7 @@ def friedman_wilcoxon(blocks: ArrayLike, modes: Sequence[str]) -> TestResult:
     """Friedman test over complete blocks with Wilcoxon signed-rank post-hoc tests.
 
     Args:
-        blocks: (n_blocks, k) values, one row per block (participant, trial), one column
+        blocks: (n_blocks, k) values, one row per block (participant, path), one column
             per mode; rows with any NaN are dropped.
         modes: the k mode names, in column order.
 
@@ -325,7 +326,7 @@ def _value(row: Mapping[str, Any], metric: str) -> float:
     return math.nan if v is None else float(v)
 
 
-def summarise(
+def metric_summary(
     rows: Iterable[Mapping[str, Any]],
     task: object,
     metric: str,
@@ -334,13 +335,13 @@ def summarise(
     """Medians, Kruskal-Wallis + Dunn and Friedman + Wilcoxon for one task and metric.
 
     Args:
-        rows: long-form rows with keys participant, task, mode, trial and ``metric``.
+        rows: long-form rows with keys participant, task, mode, path and ``metric``.
         task: the task label (compared as a string).
         metric: the metric key.
         modes: the modes to compare, in table order; rows of other modes are ignored.
 
     Raises:
-        DataError: a row lacks a key, a (participant, mode, trial) appears twice in the
+        DataError: a row lacks a key, a (participant, mode, path) appears twice in the
             task, or fewer than two modes have data.
     """
     values: dict[str, list[float]] = {m: [] for m in modes}
@@ -349,16 +350,16 @@ def summarise(
         try:
             if str(row["task"]) != str(task) or str(row["mode"]) not in values:
                 continue
-            mode, block = str(row["mode"]), (str(row["participant"]), str(row["trial"]))
+            mode, block = str(row["mode"]), (str(row["participant"]), str(row["path"]))
         except (KeyError, IndexError) as e:
             raise DataError(
-                f"row {dict(row)!r}: expected keys participant, task, mode, trial ({e})"
+                f"row {dict(row)!r}: expected keys participant, task, mode, path ({e})"
             ) from None
         v = _value(row, metric)
         cell = cells.setdefault(block, {})
         if mode in cell:
             raise DataError(
-                f"task {task!r}: participant {block[0]!r}, trial {block[1]!r}, mode {mode!r} "
+                f"task {task!r}: participant {block[0]!r}, path {block[1]!r}, mode {mode!r} "
                 "appears more than once"
             )
         cell[mode] = v
@@ -379,10 +380,10 @@ def analyse(
     metrics: Sequence[str],
     modes: Sequence[str] = DEFAULT_MODES,
 ) -> tuple[MetricSummary, ...]:
-    """:func:`summarise` for every task (in order of first appearance) and metric."""
+    """:func:`metric_summary` for every task (in order of first appearance) and metric."""
     table = list(rows)
     try:
         tasks = list(dict.fromkeys(str(r["task"]) for r in table))
     except (KeyError, IndexError):
         raise DataError("rows: every row needs a 'task' key") from None
-    return tuple(summarise(table, task, m, modes) for task in tasks for m in metrics)
+    return tuple(metric_summary(table, task, m, modes) for task in tasks for m in metrics)

@@ -1,27 +1,37 @@
-"""One SQLite database per study: crash-safe recording and export (issue #5 §3).
+"""One SQLite database per study: crash-safe recording (issue #5 §3).
 
 Standard library ``sqlite3`` in WAL mode with ``synchronous=FULL``: a committed trial
 survives ``kill -9`` (and a power cut). The schema version is ``PRAGMA user_version``
 and the ``meta`` table holds ``magic = 'cosurg-study'``; a file without them is not a
-study, a file with a newer version is refused.
+study, and a file of another version is refused with a one-line error (schema 1, of
+cosurg before the redesign step of issue 8, named the path index ``trial``; it is
+not migrated: its numbers came from another configuration layout).
 
 Tables:
 
 - ``meta(key, value)``: magic, schema version, package version that created it.
 - ``study``: one row: resolved config (JSON), seed, package version, created and
   finished times (UTC ISO 8601), wall time of the last run [s].
-- ``participants(id, idx, params)``: parameters as JSON.
-- ``paths(trial, reference_mm, planned_mm, raw_mm, cache_key)``: the reference and the
+- ``participants(id, idx, params, kind)``: parameters as JSON; ``kind`` is
+  ``'simulated'`` (the default) or ``'live'`` (a person at a real input device).
+- ``paths(path, reference_mm, planned_mm, raw_mm, cache_key)``: the reference and the
   LfD planned path of every bundled path, as array BLOBs (see below), so that a resumed
   study drives its trials with exactly the paths it started with.
 - ``trials``: the whole design is inserted up front with ``status = 'pending'``; a
   trial becomes ``'done'`` with its outcome and metrics in the transaction that also
-  writes its samples.
-- ``questionnaire(participant, mode, trial, statement, score)``: the answers of real
+  writes its samples, or ``'aborted'`` (a live trial stopped before its end: its
+  samples so far are kept, its metrics stay NULL unless given). ``path`` is the
+  bundled path index 1..4 (the paper's "trial 1..4"). ``live_stats`` is NULL for
+  simulated trials; for live ones a JSON object of the real-time loop's figures
+  (loop period p50/p99/max error [s], missed deadlines, device counters), written by
+  :meth:`StudyStore.commit_trial` with the trial.
+- ``questionnaire(participant, mode, after_trials, statement, score)``: the answers of real
   participants to the paper's two 5-point Likert statements
   (:class:`~cosurg.study.protocol.LikertAnswer`); empty for simulated participants.
 - ``samples(trial_id, field, batch, tick0, shape, dtype, data)``: the per-tick record,
-  one row per field and batch of :data:`BATCH_TICKS` ticks.
+  one row per field and batch of :data:`BATCH_TICKS` ticks. Fields are free (the
+  runner stores every field of a ``TrialRecord``); ``held``, when given, must be a
+  (T,) bool array (the ticks where the tool held, e.g. a silent device).
 
 Why per-batch BLOBs rather than one row per tick: a default study records about
 120 x 1000 ticks x 60 numbers; as rows that is ~10^5 inserts of 60 columns (slow, and a
@@ -29,7 +39,7 @@ predicted (T, m, 3) array does not fit columns without a fixed m), as BLOBs it i
 thousand inserts of raw little-endian bytes that round-trip exactly (no float32 loss,
 so the determinism test can compare arrays bit for bit) and reload with one
 ``np.frombuffer``. Each row names its shape and dtype, so the format is
-self-describing and :func:`export` needs no knowledge of the record's fields.
+self-describing and :func:`cosurg.study.export.export` needs no knowledge of the record's fields.
 
 A trial is committed in one transaction (samples + trial row); a process killed before
 the ``COMMIT`` leaves neither. The runner keeps the design rows pending until then.
@@ -37,7 +47,6 @@ the ``COMMIT`` leaves neither. The runner keeps the design rows pending until th
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import json
 import math
@@ -51,21 +60,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosurg import __version__
-from cosurg.errors import CosurgError, StoreError
+from cosurg.errors import StoreError
 from cosurg.study.protocol import LikertAnswer
 
 __all__ = [
     "BATCH_TICKS",
+    "DESIGN_COLUMNS",
     "MAGIC",
     "METRIC_COLUMNS",
+    "PARTICIPANT_KINDS",
     "SCHEMA_VERSION",
+    "TRIAL_STATUSES",
     "StudyStore",
     "array_from_blob",
-    "export",
+    "array_to_blob",
 ]
 
 MAGIC = "cosurg-study"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 BATCH_TICKS = 1024
 
 # Outcome and metric columns of a finished trial (REAL unless listed in _INT_COLUMNS).
@@ -87,7 +99,9 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "disturbance_z_mm",
 )
 _INT_COLUMNS = frozenset({"success", "rule_switches", "n_ticks"})
-DESIGN_COLUMNS: tuple[str, ...] = ("id", "participant", "task", "mode", "trial", "order", "seed")
+DESIGN_COLUMNS: tuple[str, ...] = ("id", "participant", "task", "mode", "path", "order", "seed")
+TRIAL_STATUSES: tuple[str, ...] = ("pending", "done", "aborted")
+PARTICIPANT_KINDS: tuple[str, ...] = ("simulated", "live")
 
 _SCHEMA = f"""
 CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -100,9 +114,14 @@ CREATE TABLE study (
     finished_utc TEXT,
     wall_s REAL
 );
-CREATE TABLE participants (id TEXT PRIMARY KEY, idx INTEGER NOT NULL, params TEXT NOT NULL);
+CREATE TABLE participants (
+    id TEXT PRIMARY KEY,
+    idx INTEGER NOT NULL,
+    params TEXT NOT NULL,
+    kind TEXT NOT NULL DEFAULT 'simulated' CHECK (kind IN ('simulated', 'live'))
+);
 CREATE TABLE paths (
-    trial INTEGER PRIMARY KEY,
+    path INTEGER PRIMARY KEY,
     cache_key TEXT NOT NULL,
     reference_mm BLOB NOT NULL,
     planned_mm BLOB NOT NULL,
@@ -113,20 +132,21 @@ CREATE TABLE trials (
     participant TEXT NOT NULL REFERENCES participants(id),
     task INTEGER NOT NULL,
     mode TEXT NOT NULL,
-    trial INTEGER NOT NULL,
+    path INTEGER NOT NULL,
     "order" INTEGER NOT NULL,
     seed INTEGER NOT NULL,
-    status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'done')),
+    status TEXT NOT NULL DEFAULT 'pending' CHECK (status IN ('pending', 'done', 'aborted')),
     {", ".join(f"{c} {'INTEGER' if c in _INT_COLUMNS else 'REAL'}" for c in METRIC_COLUMNS)},
-    UNIQUE (participant, task, mode, trial)
+    live_stats TEXT,
+    UNIQUE (participant, task, mode, path)
 );
 CREATE TABLE questionnaire (
     participant TEXT NOT NULL REFERENCES participants(id),
     mode TEXT NOT NULL CHECK (mode IN ('none', 'simple', 'auto')),
-    trial INTEGER NOT NULL CHECK (trial >= 1),
+    after_trials INTEGER NOT NULL CHECK (after_trials >= 1),
     statement TEXT NOT NULL CHECK (statement IN ('efficiency', 'performance')),
     score INTEGER NOT NULL CHECK (score BETWEEN 1 AND 5),
-    PRIMARY KEY (participant, mode, trial, statement)
+    PRIMARY KEY (participant, mode, after_trials, statement)
 );
 CREATE TABLE samples (
     trial_id INTEGER NOT NULL REFERENCES trials(id),
@@ -191,7 +211,7 @@ class StudyStore:
         path: str | Path,
         config: Mapping[str, Any],
         seed: int,
-        participants: Sequence[tuple[str, Mapping[str, Any]]],
+        participants: Sequence[tuple[str, Mapping[str, Any]] | tuple[str, Mapping[str, Any], str]],
         design: Sequence[Mapping[str, Any]],
         paths: Mapping[int, Mapping[str, Any]],
     ) -> StudyStore:
@@ -201,14 +221,23 @@ class StudyStore:
             path: database file; must not exist.
             config: resolved study configuration (JSON-ready).
             seed: study seed.
-            participants: (id, params) pairs in order.
+            participants: (id, params) or (id, params, kind) in order; ``kind`` is
+                ``'simulated'`` (default) or ``'live'``.
             design: trial rows with the keys of ``DESIGN_COLUMNS``.
             paths: path index -> {"cache_key", "reference_mm", "planned_mm", "raw_mm"}.
 
         Raises:
-            StoreError: the file exists.
+            StoreError: the file exists, or a participant kind is unknown.
         """
         p = Path(path)
+        people = [
+            (str(t[0]), dict(t[1]), str(t[2]) if len(t) > 2 else "simulated") for t in participants
+        ]
+        for pid, _, kind in people:
+            if kind not in PARTICIPANT_KINDS:
+                raise StoreError(
+                    f"participant {pid}: kind {kind!r}; expected one of {PARTICIPANT_KINDS}"
+                )
         if p.exists():
             raise StoreError(f"{p}: already exists; refusing to overwrite a study database")
         conn = sqlite3.connect(p, isolation_level=None)  # explicit transactions only
@@ -229,10 +258,10 @@ class StudyStore:
                 (json.dumps(config, sort_keys=True), int(seed), __version__, _utc_now()),
             )
             conn.executemany(
-                "INSERT INTO participants VALUES (?, ?, ?)",
+                "INSERT INTO participants (id, idx, params, kind) VALUES (?, ?, ?, ?)",
                 [
-                    (pid, i, json.dumps(dict(par), sort_keys=True))
-                    for i, (pid, par) in enumerate(participants)
+                    (pid, i, json.dumps(par, sort_keys=True), kind)
+                    for i, (pid, par, kind) in enumerate(people)
                 ],
             )
             conn.executemany(
@@ -256,8 +285,8 @@ class StudyStore:
         """Open an existing study database and check it is one this version can read.
 
         Raises:
-            StoreError: missing file, not a SQLite file, not a cosurg study, or a newer
-                schema than :data:`SCHEMA_VERSION`.
+            StoreError: missing file, not a SQLite file, not a cosurg study, or another
+                schema than :data:`SCHEMA_VERSION` (older or newer).
         """
         p = Path(path)
         if not p.is_file():
@@ -282,6 +311,13 @@ class StudyStore:
         if version < 1:
             conn.close()
             raise StoreError(f"{p}: study database has no schema version (incomplete creation)")
+        if version < SCHEMA_VERSION:
+            conn.close()
+            raise StoreError(
+                f"{p}: study schema version {version} was written by an older cosurg; this "
+                f"cosurg ({__version__}) reads version {SCHEMA_VERSION} only: run the study "
+                "again into a new --out (export the old one with the cosurg that wrote it)"
+            )
         cls._configure(conn)
         return cls(p, conn)
 
@@ -312,15 +348,18 @@ class StudyStore:
         return row
 
     def participants(self) -> list[dict[str, Any]]:
-        """Participants in order: {"id", "idx", "params"}."""
+        """Participants in order: {"id", "idx", "params", "kind"}."""
         rows = self._conn.execute("SELECT * FROM participants ORDER BY idx").fetchall()
-        return [{"id": r["id"], "idx": r["idx"], "params": json.loads(r["params"])} for r in rows]
+        return [
+            {"id": r["id"], "idx": r["idx"], "params": json.loads(r["params"]), "kind": r["kind"]}
+            for r in rows
+        ]
 
     def paths(self) -> dict[int, dict[str, Any]]:
         """Path index -> {"cache_key", "reference_mm", "planned_mm", "raw_mm"}; arrays (N, 3)."""
         out = {}
-        for r in self._conn.execute("SELECT * FROM paths ORDER BY trial"):
-            out[int(r["trial"])] = {
+        for r in self._conn.execute("SELECT * FROM paths ORDER BY path"):
+            out[int(r["path"])] = {
                 "cache_key": r["cache_key"],
                 **{
                     k: np.frombuffer(r[k], dtype="<f8").reshape(-1, 3).copy()
@@ -330,7 +369,10 @@ class StudyStore:
         return out
 
     def trials(self, status: str | None = None) -> list[dict[str, Any]]:
-        """Trial rows in id order (all, or those with the given status)."""
+        """Trial rows in id order (all, or those with the given status).
+
+        ``live_stats`` is the stored JSON text (or None); :meth:`live_stats` parses it.
+        """
         if status is None:
             cur = self._conn.execute("SELECT * FROM trials ORDER BY id")
         else:
@@ -351,6 +393,15 @@ class StudyStore:
             )
         return {k: np.concatenate(v, axis=0) for k, v in parts.items()}
 
+    def live_stats(self, trial_id: int) -> dict[str, Any] | None:
+        """The ``live_stats`` object of one trial, or None (simulated trials)."""
+        row = self._conn.execute(
+            "SELECT live_stats FROM trials WHERE id = ?", (int(trial_id),)
+        ).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no trial {trial_id}")
+        return None if row[0] is None else dict(json.loads(row[0]))
+
     def n_sample_rows(self, trial_id: int | None = None) -> int:
         if trial_id is None:
             return int(self._conn.execute("SELECT COUNT(*) FROM samples").fetchone()[0])
@@ -359,26 +410,57 @@ class StudyStore:
 
     # ------------------------------------------------------------------ writing
     def commit_trial(
-        self, trial_id: int, samples: Mapping[str, NDArray[Any]], outcome: Mapping[str, Any]
+        self,
+        trial_id: int,
+        samples: Mapping[str, NDArray[Any]],
+        outcome: Mapping[str, Any],
+        live_stats: Mapping[str, Any] | None = None,
+        *,
+        status: str = "done",
     ) -> None:
         """Write a finished trial atomically: its samples and its outcome, one transaction.
 
         Args:
             trial_id: a pending trial.
-            samples: field -> array whose first axis is the tick (all the same length).
+            samples: field -> array whose first axis is the tick (all the same length);
+                ``held``, if given, is (T,) bool.
             outcome: values for the columns in :data:`METRIC_COLUMNS` (missing ones stay
                 NULL; NaN is stored as NULL).
+            live_stats: for a live trial, a JSON-ready mapping of the real-time loop's
+                figures (loop period p50/p99/max error, missed deadlines, device
+                counters); None for simulated trials.
+            status: ``'done'``, or ``'aborted'`` for a live trial stopped early.
 
         Raises:
-            StoreError: the trial does not exist or is already done, the sample arrays
-                disagree in length, or an outcome key is unknown. Nothing is written.
+            StoreError: the trial does not exist or is not pending, the sample arrays
+                disagree in length, ``held`` is not (T,) bool, an outcome key or the
+                status is unknown, or ``live_stats`` is not JSON (finite numbers).
+                Nothing is written.
         """
+        if status not in ("done", "aborted"):
+            raise StoreError(f"{self.path}: trial status {status!r}; expected 'done' or 'aborted'")
         unknown = set(outcome) - set(METRIC_COLUMNS)
         if unknown:
             raise StoreError(f"{self.path}: unknown outcome columns {sorted(unknown)}")
         lengths = {k: int(np.shape(v)[0]) for k, v in samples.items()}
         if len(set(lengths.values())) > 1:
             raise StoreError(f"{self.path}: sample fields differ in length: {lengths}")
+        if "held" in samples:
+            held = np.asarray(samples["held"])
+            if held.ndim != 1 or held.dtype != np.bool_:
+                raise StoreError(
+                    f"{self.path}: sample field 'held': expected (T,) bool, "
+                    f"got {held.dtype} {held.shape}"
+                )
+        stats_json = None
+        if live_stats is not None:
+            try:
+                stats_json = json.dumps(dict(live_stats), sort_keys=True, allow_nan=False)
+            except (TypeError, ValueError) as exc:
+                raise StoreError(
+                    f"{self.path}: trial {trial_id} live_stats: expected a JSON object of "
+                    f"finite numbers, strings and lists ({exc})"
+                ) from None
         with self._transaction() as conn:
             row = conn.execute("SELECT status FROM trials WHERE id = ?", (trial_id,)).fetchone()
             if row is None or row[0] != "pending":
@@ -392,10 +474,10 @@ class StudyStore:
                     rows.append((trial_id, name, b, lo, shape, dtype, data))
             conn.executemany("INSERT INTO samples VALUES (?, ?, ?, ?, ?, ?, ?)", rows)
             names = list(outcome)
-            sets = ", ".join([f"{c} = ?" for c in names] + ["status = 'done'"])
+            sets = ", ".join([f"{c} = ?" for c in names] + ["status = ?", "live_stats = ?"])
             conn.execute(
                 f"UPDATE trials SET {sets} WHERE id = ?",
-                [_sql_value(c, outcome[c]) for c in names] + [trial_id],
+                [_sql_value(c, outcome[c]) for c in names] + [status, stats_json, trial_id],
             )
 
     def add_answers(self, answers: Iterable[LikertAnswer]) -> None:
@@ -405,20 +487,22 @@ class StudyStore:
             StoreError: an answer names a participant the study does not have, or
                 repeats one already stored.
         """
-        rows = [(a.participant, a.mode, int(a.trial), a.statement, int(a.score)) for a in answers]
+        rows = [
+            (a.participant, a.mode, int(a.after_trials), a.statement, int(a.score)) for a in answers
+        ]
         try:
             with self._transaction() as conn:
                 conn.executemany("INSERT INTO questionnaire VALUES (?, ?, ?, ?, ?)", rows)
         except sqlite3.IntegrityError as exc:
             raise StoreError(
                 f"{self.path}: questionnaire answers rejected ({exc}); each answer needs a "
-                "participant of this study and a new (participant, mode, trial, statement)"
+                "participant of this study and a new (participant, mode, after_trials, statement)"
             ) from None
 
     def answers(self) -> list[LikertAnswer]:
-        """The stored questionnaire answers, ordered by participant, mode, trial, statement."""
+        """The stored answers, ordered by participant, mode, after_trials, statement."""
         cur = self._conn.execute(
-            "SELECT * FROM questionnaire ORDER BY participant, mode, trial, statement"
+            "SELECT * FROM questionnaire ORDER BY participant, mode, after_trials, statement"
         )
         return [LikertAnswer(**dict(r)) for r in cur]
 
@@ -429,138 +513,3 @@ class StudyStore:
                 "UPDATE study SET finished_utc = ?, wall_s = ? WHERE id = 1",
                 (_utc_now(), float(wall_s)),
             )
-
-
-# ---------------------------------------------------------------------- export
-def _flat_columns(name: str, a: NDArray[Any]) -> tuple[list[str], NDArray[Any]]:
-    """Column names and a (T, C) view of a per-tick array (xyz for a last axis of 3)."""
-    flat = a.reshape(a.shape[0], -1)
-    if a.ndim == 1:
-        return [name], flat
-    inner = a.shape[1:]
-    xyz = inner[-1] == 3
-    names = []
-    for idx in np.ndindex(*inner):
-        parts = [str(i + 1) for i in idx[:-1]] + ["xyz"[idx[-1]] if xyz else str(idx[-1] + 1)]
-        names.append(f"{name}_{'_'.join(parts)}")
-    return names, flat
-
-
-def export(db_path: str | Path, fmt: str = "csv", out_dir: str | Path | None = None) -> list[Path]:
-    """Write a study's participants, trials and per-tick samples as CSV or Parquet.
-
-    Files: ``participants.<ext>``, ``trials.<ext>`` (one row per trial),
-    ``questionnaire.<ext>`` (the answers of real participants; empty otherwise) and
-    ``samples.<ext>`` (one row per tick: ``trial_id``, ``tick``, then one column per
-    scalar, e.g. ``measured_x`` or ``predicted_3_z`` for step 3 of the prediction).
-    CSV floats are written with 17 significant digits (they round-trip exactly).
-
-    Args:
-        db_path: a study database.
-        fmt: "csv" or "parquet" (needs the ``parquet`` extra, pyarrow).
-        out_dir: output directory; default: next to the database.
-
-    Returns:
-        The written files.
-
-    Raises:
-        StoreError: the database is not a readable study.
-        CosurgError: unknown format, or pyarrow missing for parquet.
-    """
-    if fmt not in ("csv", "parquet"):
-        raise CosurgError(f"export format: expected 'csv' or 'parquet', got {fmt!r}")
-    pa: Any = None
-    pq: Any = None
-    if fmt == "parquet":
-        try:
-            import pyarrow
-            import pyarrow.parquet
-
-            pa, pq = pyarrow, pyarrow.parquet
-        except ImportError:
-            raise CosurgError(
-                "export --format parquet needs pyarrow: pip install 'cosurg[parquet]'"
-            ) from None
-    db = Path(db_path)
-    out = Path(out_dir) if out_dir is not None else db.parent
-    out.mkdir(parents=True, exist_ok=True)
-    with StudyStore.open(db) as store:
-        participants = [
-            {"id": p["id"], "idx": p["idx"], **p["params"]} for p in store.participants()
-        ]
-        trials = store.trials()
-        written = [
-            _write_table(out / f"participants.{fmt}", participants, fmt, pa, pq),
-            _write_table(out / f"trials.{fmt}", trials, fmt, pa, pq),
-            _write_table(
-                out / f"questionnaire.{fmt}",
-                [dataclasses.asdict(a) for a in store.answers()],
-                fmt,
-                pa,
-                pq,
-            ),
-        ]
-        written.append(_write_samples(out / f"samples.{fmt}", store, trials, fmt, pa, pq))
-    return written
-
-
-def _write_table(path: Path, rows: list[dict[str, Any]], fmt: str, pa: Any, pq: Any) -> Path:
-    if fmt == "parquet":
-        pq.write_table(pa.Table.from_pylist(rows), path)
-        return path
-    import csv
-
-    with path.open("w", newline="") as f:
-        if rows:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
-    return path
-
-
-def _write_samples(
-    path: Path, store: StudyStore, trials: list[dict[str, Any]], fmt: str, pa: Any, pq: Any
-) -> Path:
-    header: list[str] | None = None
-    writer: Any = None
-    with path.open("w" if fmt == "csv" else "wb") as f:
-        for tr in trials:
-            rec = store.samples(tr["id"])
-            if not rec:
-                continue
-            n = next(iter(rec.values())).shape[0]
-            names = ["trial_id", "tick"]
-            cols: list[NDArray[Any]] = [np.full((n, 1), tr["id"]), np.arange(n)[:, None]]
-            for field in sorted(rec):
-                cn, flat = _flat_columns(field, rec[field])
-                names += cn
-                cols.append(flat)
-            if header is None:
-                header = names
-                if fmt == "csv":
-                    f.write(",".join(names) + "\n")
-            elif names != header:
-                raise StoreError(f"{store.path}: trial {tr['id']} has different sample fields")
-            if fmt == "csv":
-                block = np.hstack([c.astype(np.float64) for c in cols])
-                fmts = ["%d", "%d"] + [
-                    "%d" if np.issubdtype(c.dtype, np.integer) else "%.17g"
-                    for c in cols[2:]
-                    for _ in range(c.shape[1])
-                ]
-                np.savetxt(f, block, delimiter=",", fmt=fmts)
-            else:
-                arrays = [pa.array(c[:, j]) for c in cols for j in range(c.shape[1])]
-                table = pa.Table.from_arrays(arrays, names=names)
-                if writer is None:
-                    writer = pq.ParquetWriter(f, table.schema)
-                writer.write_table(table)
-        if fmt == "parquet":
-            if writer is None:  # no finished trial: an empty table with the key columns
-                empty = pa.table(
-                    {"trial_id": pa.array([], pa.int64()), "tick": pa.array([], pa.int64())}
-                )
-                pq.write_table(empty, f)
-            else:
-                writer.close()
-    return path

@@ -1,0 +1,194 @@
+"""What the study report shows: :class:`ReportInputs` and :class:`Representative`.
+
+:meth:`ReportInputs.from_store` builds them from a finished study's database and its
+learned paths; :meth:`ReportInputs.numbers` gives what the findings are decided on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosurg.errors import DataError
+from cosurg.study.findings import StudyNumbers
+from cosurg.study.protocol import LikertAnswer
+from cosurg.study.stats import DEFAULT_MODES, MetricSummary, metric_summary
+
+if TYPE_CHECKING:
+    from cosurg.study.paths import LearnedPath
+    from cosurg.study.protocol import StudyConfig
+    from cosurg.study.store import StudyStore
+
+__all__ = ["REPORT_METRICS", "ReportInputs", "Representative", "compute_stats"]
+
+FloatArray = NDArray[np.float64]
+
+REPORT_METRICS: tuple[str, ...] = (
+    "path_error_mm_s",
+    "path_error_mm2",
+    "completion_time_s",
+    "ldlj",
+    "sparc",
+)
+"""Trial metrics whose statistics the report computes when none are given."""
+
+
+@dataclass(frozen=True, eq=False)
+class Representative:
+    """The trial of Fig. 7: one auto trial with disturbance.
+
+    Attributes:
+        participant: participant id.
+        task: 1 or 2.
+        mode: ``auto``.
+        path: bundled path index (the paper's "trial").
+        trial_id: the trial's id in the database.
+        disturbance_t_s: when the step disturbance starts [s], or None.
+        t: (T,) tick times [s].
+        alpha: (T,) dominance factor.
+        rule: (T,) int rule set (0 conservative, 1 moderate, 2 aggressive).
+        measured: (T, 3) measured tool positions [mm].
+        hand: (T, 3) mapped hand positions [mm].
+        reference_mm: (M, 3) the demonstration shown to the operator [mm].
+        planned_mm: (K, 3) the planned path [mm].
+    """
+
+    participant: str
+    task: int
+    mode: str
+    path: int
+    trial_id: int
+    disturbance_t_s: float | None
+    t: FloatArray
+    alpha: FloatArray
+    rule: NDArray[np.integer[Any]]
+    measured: FloatArray
+    hand: FloatArray
+    reference_mm: FloatArray
+    planned_mm: FloatArray
+
+    @classmethod
+    def from_store(cls, store: StudyStore, config: StudyConfig) -> Representative | None:
+        """Median-skill participant, auto mode, the disturbance task, first path; or None."""
+        pid = f"P{(config.participants + 1) // 2}"
+        task = 2 if 2 in config.tasks else config.tasks[0]
+        rows = [
+            r
+            for r in store.trials(status="done")
+            if r["participant"] == pid and r["task"] == task and r["mode"] == "auto"
+        ]
+        if not rows:
+            return None
+        row = min(rows, key=lambda r: config.paths.index(r["path"]))
+        rec = store.samples(row["id"])
+        path = store.paths()[row["path"]]
+        return cls(
+            participant=pid,
+            task=task,
+            mode="auto",
+            path=int(row["path"]),
+            trial_id=int(row["id"]),
+            disturbance_t_s=config.task_config.disturbance_t_s,
+            t=rec["t"],
+            alpha=rec["alpha"],
+            rule=rec["rule"],
+            measured=rec["measured"],
+            hand=rec["hand"],
+            reference_mm=path["reference_mm"],
+            planned_mm=path["planned_mm"],
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ReportInputs:
+    """Everything the report shows.
+
+    Attributes:
+        study: ``config`` (mapping), ``seed``, ``version``, ``n_participants``,
+            ``wall_time_s``, ``n_trials``; optional ``simulated`` (default True). Other
+            keys are shown as they are.
+        trials: one mapping per trial with participant, task (1 no disturbance, 2
+            step disturbance), mode, path (bundled path 1..4), order, success,
+            completion_time_s (NaN/None: never reached the target), path_error_mm_s,
+            path_error_mm2, ldlj, sparc, prediction_error_mm, alpha_mean,
+            alpha_share_above_half, rule_switches.
+        paths: path index -> its :class:`~cosurg.study.paths.LearnedPath` (IRL runs,
+            planned path, curvature radii).
+        representative: the trial of Fig. 7, or None (the section says so).
+        questionnaire: :class:`LikertAnswer` (or mappings of its fields) of real
+            participants; empty for simulated ones.
+        stats: :class:`~cosurg.study.stats.MetricSummary` per (task, metric); when
+            empty, computed from ``trials`` for :data:`REPORT_METRICS`.
+    """
+
+    study: Mapping[str, Any]
+    trials: Sequence[Mapping[str, Any]]
+    paths: Mapping[int, LearnedPath]
+    representative: Representative | None
+    questionnaire: Sequence[LikertAnswer | Mapping[str, Any]]
+    stats: tuple[MetricSummary, ...] = ()
+
+    @classmethod
+    def from_store(
+        cls,
+        store: StudyStore,
+        config: StudyConfig,
+        paths: Mapping[int, LearnedPath],
+        wall_s: float,
+    ) -> ReportInputs:
+        """The report inputs of a study: its done trials, statistics and paths.
+
+        Args:
+            store: the open study database.
+            config: the study's configuration.
+            paths: the learned paths of the study (:func:`cosurg.study.paths.learn_paths`).
+            wall_s: wall time of the run [s].
+        """
+        trials = store.trials(status="done")
+        study = store.study()
+        kinds = {p["kind"] for p in store.participants()}
+        return cls(
+            study={
+                "config": study["config"],
+                "seed": study["seed"],
+                "version": study["package_version"],
+                "n_participants": config.participants,
+                "n_trials": len(trials),
+                "wall_time_s": wall_s,
+                "simulated": kinds <= {"simulated"},
+                "created_utc": study["created_utc"],
+                "database": str(store.path),
+            },
+            trials=trials,
+            paths=dict(paths),
+            representative=Representative.from_store(store, config),
+            questionnaire=store.answers(),
+            stats=compute_stats(trials),
+        )
+
+    def numbers(self, stats: Sequence[MetricSummary] | None = None) -> StudyNumbers:
+        """The numbers the findings are decided on (default stats: :attr:`stats`, or
+        computed from the trials if that is empty)."""
+        if stats is None:
+            stats = self.stats or compute_stats(self.trials)
+        return StudyNumbers.from_study(self.paths, self.trials, stats)
+
+
+# ------------------------------------------------------------------ statistics
+def compute_stats(trials: Sequence[Mapping[str, Any]]) -> tuple[MetricSummary, ...]:
+    """:func:`~cosurg.study.stats.metric_summary` per task and metric with enough data."""
+    tasks = list(dict.fromkeys(str(r.get("task")) for r in trials))
+    out = []
+    for task in tasks:
+        for metric in REPORT_METRICS:
+            if not any(metric in r for r in trials):
+                continue
+            try:
+                out.append(metric_summary(trials, task, metric, DEFAULT_MODES))
+            except DataError:
+                continue  # fewer than two modes with data: the tables say "no data"
+    return tuple(out)

@@ -205,6 +205,44 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- live, view
+def cmd_live(args: argparse.Namespace) -> int:
+    from cosurg.live.session import SessionConfig, run_session
+
+    res = run_session(
+        SessionConfig(
+            participant=args.participant,
+            out_dir=Path(args.out),
+            device=args.device,
+            protocol=args.protocol,
+            task=args.task,
+            mode=args.mode,
+            path=args.trial,
+            robot=args.robot,
+            port=args.port,
+            udp_port=args.udp_port,
+            rate_hz=args.rate_hz,
+            autostart=args.autostart,
+            questionnaire=not args.no_questionnaire,
+            resume=args.resume,
+        )
+    )
+    print(
+        f"live: {res.n_done} trial(s) done, {res.n_aborted} aborted in this run "
+        f"({res.n_trials} in the session); questionnaire "
+        f"{'stored' if res.answered else 'not answered'}"
+    )
+    print(f"database: {res.db_path.resolve()}")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    from cosurg.live.replay_view import serve_replay
+
+    serve_replay(args.db, trial=args.trial, port=args.port)
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cosurg", description=__doc__.splitlines()[0])
@@ -259,6 +297,33 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--format", choices=("csv", "parquet"), default="csv")
     exp.add_argument("--out", metavar="DIR", help="output directory (default: next to DB)")
     exp.set_defaults(func=cmd_export)
+
+    live = sub.add_parser("live", help="run a participant's session live, with the page")
+    live.add_argument("--participant", required=True, metavar="ID", help="e.g. P01")
+    live.add_argument("--out", required=True, metavar="DIR")
+    live.add_argument(
+        "--device",
+        required=True,
+        metavar="udp|spacemouse|gamepad|browser|simulated|replay:FILE",
+    )
+    live.add_argument("--protocol", choices=("full", "single"), default="full")
+    live.add_argument("--task", type=int, choices=(1, 2), default=1, help="single: task")
+    live.add_argument("--mode", choices=("none", "simple", "auto"), default="auto")
+    live.add_argument("--trial", type=int, choices=(1, 2, 3, 4), default=1, help="single: path")
+    live.add_argument("--robot", default="kinematic", help="a registered robot backend")
+    live.add_argument("--port", type=int, default=8080, help="viewer port (127.0.0.1)")
+    live.add_argument("--udp-port", type=int, default=9870, help="udp device port (127.0.0.1)")
+    live.add_argument("--rate-hz", type=float, default=100.0, help="control rate (default 100)")
+    live.add_argument("--autostart", action="store_true", help="start trials without Start")
+    live.add_argument("--no-questionnaire", action="store_true")
+    live.add_argument("--resume", action="store_true", help="continue at the next trial")
+    live.set_defaults(func=cmd_live)
+
+    view = sub.add_parser("view", help="replay recorded trials in the browser")
+    view.add_argument("db", metavar="DB")
+    view.add_argument("--trial", type=int, metavar="N", help="trial id to open first")
+    view.add_argument("--port", type=int, default=8080)
+    view.set_defaults(func=cmd_view)
     return p
 
 

@@ -178,18 +178,18 @@ def cmd_plan(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- study
 def cmd_study(args: argparse.Namespace) -> int:
     from cosurg.study.protocol import StudyConfig
-    from cosurg.study.runner import run_study
+    from cosurg.study.runner import StudyTerminated, run_study
 
     if args.participants < 1:
         raise ConfigError(f"--participants: {args.participants}; expected >= 1")
     if args.workers < 1:
         raise ConfigError(f"--workers: {args.workers}; expected >= 1")
-    res = run_study(
-        StudyConfig(participants=args.participants, seed=args.seed),
-        args.out,
-        resume=args.resume,
-        workers=args.workers,
-    )
+    config = StudyConfig(participants=args.participants, seed=args.seed)
+    try:
+        res = run_study(config, args.out, resume=args.resume, workers=args.workers)
+    except StudyTerminated as exc:  # SIGTERM, like Ctrl-C: one line, finished trials kept
+        print(f"cosurg: {exc}", file=sys.stderr)
+        return 143
     print(f"study: {res.n_run} of {res.n_trials} trials run in {res.wall_s:.1f} s")
     print(f"database: {res.db_path.resolve()}")
     if res.report_path is not None:
@@ -198,7 +198,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from cosurg.study.store import export
+    from cosurg.study.export import export
 
     for path in export(args.db, fmt=args.format, out_dir=args.out):
         print(path)

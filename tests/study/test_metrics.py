@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -296,3 +298,38 @@ def test_alpha_stats_hand_values():
     assert s.n_switches == 2
     with pytest.raises(DataError, match="rule_index"):
         alpha_stats(alpha, rules.astype(float), t)
+
+
+def _record(measured: np.ndarray) -> Any:
+    """The fields of a TrialRecord that trial_outcome reads (a stand-in, no simulation)."""
+    n = measured.shape[0]
+    return SimpleNamespace(
+        t=np.arange(n) * 0.01, measured=measured, success=False,
+        disturbance_vector_mm=np.zeros(3), hand=measured.copy(),
+        predicted_hand=np.full((n, 2, 3), np.nan), alpha=np.zeros(n),
+        rule=np.zeros(n, np.int8),
+    )  # fmt: skip
+
+
+def test_trial_outcome_nulls_only_undefined_metrics() -> None:
+    from cosurg.study.metrics import UndefinedMetricError
+    from cosurg.study.outcome import trial_outcome
+
+    task = SimpleNamespace(period_s=0.01, target_radius_mm=1.0)
+    ref = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
+    # The tool never moves: LDLJ and SPARC are undefined (NaN); the rest is computed.
+    still = trial_outcome(_record(np.zeros((50, 3))), ref, task)
+    assert math.isnan(still["ldlj"]) and math.isnan(still["sparc"])
+    assert still["path_error_mm_s"] == 0.0 and still["alpha_mean"] == 0.0
+    assert math.isnan(still["completion_time_s"]) and math.isnan(still["prediction_error_mm"])
+    # One tick: too short for a speed profile or the alpha statistics.
+    short = trial_outcome(_record(np.zeros((1, 3))), ref, task)
+    assert math.isnan(short["ldlj"]) and short["rule_switches"] is None
+    # A malformed record is an error, not a NULL.
+    bad = np.zeros((50, 3))
+    bad[7, 1] = np.nan
+    with pytest.raises(DataError, match="row 7") as err:
+        trial_outcome(_record(bad), ref, task)
+    assert not isinstance(err.value, UndefinedMetricError)
+    with pytest.raises(UndefinedMetricError):
+        ldlj(np.zeros(20), 0.01)

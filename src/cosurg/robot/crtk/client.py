@@ -99,6 +99,7 @@ class CRTKArm(RobotBackend):
         self._mode = "jp"
         self._engaged = False
         self._jaw_sent = math.nan
+        self._echo_misses = 0
         ns = self.ns
         self._pub_servo_cp = transport.publisher(f"{ns}/servo_cp", "pose")
         self._pub_servo_jp = transport.publisher(f"{ns}/servo_jp", "joints")
@@ -325,14 +326,21 @@ class CRTKArm(RobotBackend):
             self._jaw_sent = self._jaw_setpoint
         self.last_sent_s = time.monotonic()
 
+        # An arm that echoes commands in setpoint_js (the served simulator, a dVRK in
+        # servo_jp) is waited for up to silence_s; otherwise 1.5 dt, then its latest state.
+        echo_wait = self.silence_s if self._echo_misses < 3 else 1.5 * dt
+        echoed = [False]
+
         def answered() -> bool:
             cp, js, spm = self._cp, self._js, self._sp
             if cp is None or js is None or cp[0] <= stamp or js[0] < cp[0]:
                 return time.monotonic() - self.last_fresh_s > self.silence_s
-            echoed = spm is not None and spm[0] >= cp[0] and np.abs(spm[1] - sp).max() < 1e-5
-            return echoed or time.monotonic() - self.last_sent_s > 1.5 * dt
+            echoed[0] = (spm is not None and spm[0] >= cp[0]
+                         and float(np.abs(spm[1] - sp).max()) < 1e-5)
+            return echoed[0] or time.monotonic() - self.last_sent_s > echo_wait
 
         self._wait(answered, self.lost_s)
+        self._echo_misses = 0 if echoed[0] else min(self._echo_misses + 1, 3)
         if time.monotonic() - self.last_fresh_s > self.silence_s:
             self._hold(time.monotonic())
         else:

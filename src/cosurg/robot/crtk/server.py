@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import threading
 import time
 from collections import deque
@@ -323,8 +324,12 @@ def serve(ros: int, namespace: str = "PSM1", backend: str = "kinematic",
         raise RobotError(f"serve-crtk --ros: expected 1 or 2, got {ros!r}")
     server = CRTKServer(transport, make_robot(backend), namespace, rate_hz,
                         fault_after_commands, enabled)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: server.stop())
     try:
         server.run(duration_s)
+    except KeyboardInterrupt:
+        pass
     finally:
         server.close()
 

@@ -24,22 +24,25 @@ SENDER = """
 import sys, time
 from cosurg.operators.udp import UDPSender
 port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+n_open = int(sys.argv[4])  # the first n_open samples with the clutch open (a re-engage)
 # a start seq that grows with time, so that each new sender is newer than the last one
 tx = UDPSender(port=port, seq=int(time.monotonic() * 1e5) % 2**32)
 t_end = time.monotonic() + seconds
 t_next = time.monotonic()
 while time.monotonic() < t_end:
     now = time.monotonic()
-    tx.send([1.0, 2.0, 3.0], t_device_s=now)
+    tx.send([1.0, 2.0, 3.0], t_device_s=now, engaged=n_open <= 0)
+    n_open -= 1
     if rate > 0:
         t_next += 1.0 / rate
         time.sleep(max(t_next - time.monotonic(), 0.0))
 """
 
 
-def sender(port: int, rate_hz: float, seconds: float) -> subprocess.Popen[bytes]:
-    """rate_hz 0 = as fast as possible (a flood)."""
-    return subprocess.Popen([sys.executable, "-c", SENDER, str(port), str(rate_hz), str(seconds)])
+def sender(port: int, rate_hz: float, seconds: float, n_open: int = 0) -> subprocess.Popen[bytes]:
+    """rate_hz 0 = as fast as possible (a flood); n_open first samples with the clutch open."""
+    args = [str(port), str(rate_hz), str(seconds), str(n_open)]
+    return subprocess.Popen([sys.executable, "-c", SENDER, *args])
 
 
 def pct(a: list[float] | np.ndarray, scale: float = 1e6) -> str:
@@ -123,12 +126,15 @@ def main(seconds: float = 3.0) -> dict[str, float]:
     # 4. dropout detection: stop a 500 Hz stream, time until the loop holds
     delays = []
     for _ in range(10):
-        p = sender(src.port, 500.0, 0.3)
+        # after the previous dropout the UDP device (it has a clutch) resumes only on a
+        # re-engage: the sender starts with the clutch open for 20 samples
+        p = sender(src.port, 500.0, 0.3, n_open=20)
         time.sleep(0.2)
         dev.reset(np.array([start, start + 1]), start, start + 1, 0.001)
         seen_ok = False
         t_next = time.monotonic()
-        while True:  # the loop runs while the sender stops
+        t_give_up = t_next + 10.0
+        while time.monotonic() < t_give_up:  # the loop runs while the sender stops
             dev.read(0.0, start)
             seen_ok = seen_ok or dev.status.reason == "ok"
             if seen_ok and dev.status.reason == "dropout":

@@ -476,3 +476,33 @@ def test_the_replay_tool_streams_a_file_over_udp(tmp_path):
         text=True,
     )
     assert bad.returncode == 2 and "no such replay file" in bad.stderr
+
+
+def test_receive_time_is_the_kernel_arrival_time_not_when_the_thread_got_to_it():
+    """A datagram that waits 80 ms in the socket buffer (receiver thread stopped) keeps its
+    arrival time, so a late-read sample is not taken as fresh."""
+    import os
+    import threading
+
+    src = UDPSource(port=0)
+    src.open()
+    try:
+        src._stop = True  # stop the receiver thread, keep the socket
+        os.write(src._wake[1], b"x")
+        src._thread.join()
+        os.read(src._wake[0], 16)
+        with UDPSender(port=src.port) as tx:
+            t_sent = time.monotonic()
+            tx.send(GOOD)
+        time.sleep(0.08)
+        t_restart = time.monotonic()
+        src._stop = False
+        src._thread = threading.Thread(target=src._run, daemon=True)
+        src._thread.start()
+        wait_received(src, 1)
+        s = src.latest()
+        assert s is not None and s.position_mm.tolist() == GOOD
+        assert t_sent - 0.001 <= s.t_recv_s <= t_sent + 0.005
+        assert s.t_recv_s < t_restart - 0.07
+    finally:
+        src.close()

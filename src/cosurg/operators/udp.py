@@ -30,6 +30,12 @@ A sender that restarts from a low sequence number is accepted again once the str
 been silent for ``resync_after_s`` (1 s; counted in ``resyncs``): by then
 :class:`~cosurg.operators.live.LiveInput` is in dropout and waits for a clutch re-engage.
 
+**Receive time.** On Linux, with the default clock, ``t_recv_s`` is the kernel's arrival
+time of the datagram (``SO_TIMESTAMPNS``, moved onto ``time.monotonic``), not the time the
+receiver thread got to it: a datagram that waited in the socket buffer (a starved thread, a
+flood) is as old as it really is, and :class:`~cosurg.operators.live.LiveInput` treats it
+as a dropout. Elsewhere, or with another ``clock``, it is the time it was read.
+
 **Threading** (chosen and measured, see ``benchmarks/bench_udp.py``): a daemon receiver
 thread blocks in ``select`` on the socket, drains every pending datagram into one
 preallocated buffer, validates each and publishes the newest valid one under a lock;
@@ -52,6 +58,7 @@ import os
 import select
 import socket
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -90,6 +97,8 @@ REJECTIONS = (
 """The rejection counters of :class:`UDPSource`, in the order they are checked."""
 
 _PACK = struct.Struct(FORMAT)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec of SCM_TIMESTAMPNS (64-bit Linux)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # 35 on Linux
 _BATCH = 1024  # datagrams drained per lock acquisition at most
 
 
@@ -200,6 +209,7 @@ class UDPSource:
         self._unread = False
         self._returned: RawSample | None = None
         self.error: str | None = None
+        self._kernel_ts = False
         self._counts = dict.fromkeys(("received", "valid", "resyncs", *REJECTIONS), 0)
 
     @property
@@ -226,6 +236,10 @@ class UDPSource:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self._kernel_ts = False
+            if self._clock is time.monotonic and sys.platform.startswith("linux"):
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._kernel_ts = True
             sock.bind((self.host, self._port))
         except OSError as exc:
             sock.close()
@@ -298,6 +312,9 @@ class UDPSource:
         buf = bytearray(DATAGRAM_SIZE + 1)  # one more: a longer datagram reads as too long
         unpack_from = _PACK.unpack_from
         clock = self._clock
+        kernel_ts = self._kernel_ts
+        anc_size = socket.CMSG_SPACE(16)
+        wall = time.time
         min_wake_s = 1.0 / self.max_rate_hz
         last_wake = -math.inf
         burst = False
@@ -323,13 +340,22 @@ class UDPSource:
                     local[k] = 0
                 for _ in range(_BATCH):
                     try:
-                        n = sock.recv_into(buf)
+                        if kernel_ts:
+                            n, anc, _, _ = sock.recvmsg_into([buf], anc_size)
+                        else:
+                            n = sock.recv_into(buf)
                     except (BlockingIOError, InterruptedError):
                         drained = True
                         break
                     except OSError:
                         return  # socket closed under us: close() is running
                     now = clock()
+                    if kernel_ts and anc:
+                        # the kernel's arrival time (wall clock) on the monotonic clock, so a
+                        # datagram that waited in the socket buffer is as old as it really is
+                        _, _, data = anc[0]
+                        sec, nsec = _TIMESPEC.unpack_from(data)
+                        now = min(sec + 1e-9 * nsec - (wall() - now), now)
                     n_drained += 1
                     local["received"] += 1
                     if n != DATAGRAM_SIZE:

@@ -23,7 +23,9 @@ set), ``non_finite`` (NaN or inf in x, y, z), ``out_of_range`` (|coordinate| > 1
 arithmetic (RFC 1982): newer means ``0 < (seq - last) mod 2**32 < 2**31``; so duplicates,
 replays and reordered datagrams are dropped, and wrap-around is handled), and
 ``flood_dropped``: a valid sample replaced by a newer one before the control loop read it
-(the loop always gets the newest; the rest of a flood beyond the loop's rate is counted here).
+(the loop always gets the newest; the rest of a flood beyond the loop's rate is counted here;
+so are samples that arrive while nothing reads, e.g. between trials: store the per-trial
+differences, :meth:`~cosurg.operators.live.LiveInput.trial_counters`).
 ``received == accepted + sum(rejections)`` at every instant.
 
 A sender that restarts from a low sequence number is accepted again once the stream has

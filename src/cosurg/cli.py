@@ -243,6 +243,13 @@ def cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- serve-crtk
+def cmd_serve_crtk(args: argparse.Namespace) -> int:
+    from cosurg.robot.crtk.server import run_from_args
+
+    return run_from_args(args)
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cosurg", description=__doc__.splitlines()[0])
@@ -324,6 +331,12 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--trial", type=int, metavar="N", help="trial id to open first")
     view.add_argument("--port", type=int, default=8080)
     view.set_defaults(func=cmd_view)
+
+    crtk = sub.add_parser("serve-crtk", help="serve the simulated PSM as a CRTK arm over ROS")
+    from cosurg.robot.crtk.server import add_arguments as _crtk_arguments
+
+    _crtk_arguments(crtk)
+    crtk.set_defaults(func=cmd_serve_crtk)
     return p
 
 

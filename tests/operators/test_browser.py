@@ -135,3 +135,17 @@ def test_pushes_from_another_thread_while_reading():
         assert np.all(np.isfinite(p)) and 0.0 <= p[0] <= 99.0
     th.join()
     assert src.counters()["accepted"] == 2001
+
+
+def test_the_gizmo_drives_the_hand_one_to_one_by_default():
+    clock = Clock()
+    src = BrowserSource(clock=clock)
+    dev = LiveInput(src, clock=clock)
+    start = np.array([5.0, 5.0, 5.0])
+    src.set_connected(True)
+    src.push(start, 0.0)  # the viewer puts the gizmo on the tool
+    dev.reset(np.array([start, start + 1]), start, start + 1, 0.01)
+    dev.read(0.0, start)
+    src.push([15.0, 5.0, 2.0], 0.05)
+    clock.t = 0.2
+    np.testing.assert_allclose(dev.read(0.0, start), [15.0, 5.0, 2.0], atol=1e-12)

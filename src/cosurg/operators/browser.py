@@ -11,6 +11,11 @@ at viser's rate) and never overshoots, where extrapolation would (chosen for a d
 smoothness matters more than latency; the figures are printed by ``tests/operators``'s
 interpolation test and measured in ``benchmarks/bench_udp.py``).
 
+**Frame.** The viewer pushes the gizmo's position in the *task* frame [mm] (the scene's
+frame); :attr:`BrowserSource.default_teleop` has motion scale 1, so with the gizmo placed
+on the tool at the start of a trial, the hand goes exactly where the gizmo is dragged
+(re-anchored after a dropout).
+
 **Freshness.** The gizmo sends nothing while the user does not drag it, so event gaps are
 no dropout: while a client is connected, every sample is fresh (``t_recv_s`` = now; the
 hand at rest is where the gizmo rests). Disconnection (``set_connected(False)``) freezes
@@ -32,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from cosurg.operators.live import MAX_COORD_MM, RawSample
+from cosurg.task.mapping import TeleopConfig
 
 
 class BrowserSource:
@@ -46,6 +52,8 @@ class BrowserSource:
     """
 
     has_clutch = False
+    default_teleop = TeleopConfig(motion_scale=1.0)
+    """The gizmo lives in the page's task frame [mm]: it moves the hand 1:1 (no scaling)."""
 
     def __init__(
         self,

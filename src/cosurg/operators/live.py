@@ -23,12 +23,15 @@ This is the contract between the input devices (``cosurg.operators.udp``, ``repl
 **Contract of** :class:`RawSample` (frozen, slots): ``position_mm`` (3,) float64 handle
 position, device frame [mm] (read-only array); ``t_device_s`` device clock [s] (may be NaN;
 informational, never used for control); ``t_recv_s`` ``time.monotonic()`` (or the source's
-``clock``) at receipt [s]; ``engaged`` clutch engaged = the hand drives the tool; ``start``
-start/next button held; ``estop`` e-stop requested; ``seq`` sequence number.
+``clock``) at receipt [s] (UDP: the kernel's arrival time); ``engaged`` clutch engaged =
+the hand drives the tool; ``start`` start/next button held; ``estop`` e-stop requested;
+``seq`` sequence number.
 
 **Contract of** :class:`DeviceSource`: ``name: str``; ``has_clutch: bool`` (True if the
 device has a physical clutch / dead-man button that the participant can release and
-re-engage); ``open()`` starts sockets/threads, idempotent, may raise :class:`DeviceError`;
+re-engage); optionally ``default_teleop: TeleopConfig`` (the mapping :class:`LiveInput`
+uses when given none: the browser gizmo, drawn in the task frame, maps 1:1); ``open()``
+starts sockets/threads, idempotent, may raise :class:`DeviceError`;
 ``latest() -> RawSample | None`` newest accepted sample, non-blocking, thread-safe;
 ``counters() -> dict[str, int]`` with at least ``received`` and ``accepted`` and one count per
 rejection reason of the source (UDP: ``bad_size``, ``bad_magic``, ``bad_version``,
@@ -48,8 +51,8 @@ rejection reason of the source (UDP: ``bad_size``, ``bad_magic``, ``bad_version`
   not enough, as on the dVRK. A device with no clutch (replay, browser, SpaceMouse) clears it
   on the first fresh sample. Either way the hand-to-handle offset is re-registered at that
   sample, so the hand is continuous (no jump) and the tool never jumps.
-- ``"bad_sample"``: a non-finite sample reached :class:`LiveInput` (sources reject them;
-  this is a second guard). Held; the sample is never applied.
+- ``"bad_sample"``: a sample with a NaN/inf or a coordinate beyond +-10 000 mm reached
+  :class:`LiveInput` (sources reject them; this is a second guard). Held; never applied.
 - ``"clutch"``: the clutch is open (``engaged`` False). Held; re-engaging re-anchors.
 - ``"ok"``: the hand follows the handle; not held.
 
@@ -303,7 +306,8 @@ class LiveInput:
 
     Args:
         source: the raw stream.
-        teleop: motion scale and rotation device -> task (defaults: scale 0.2, identity).
+        teleop: motion scale and rotation device -> task (default: the source's
+            ``default_teleop`` if it has one, else scale 0.2 and no rotation).
         timeout_s: a sample older than this is a dropout [s] (30 ms).
         clock: the clock of the sources' ``t_recv_s`` (``time.monotonic``).
     """
@@ -323,7 +327,9 @@ class LiveInput:
         self.name = getattr(source, "name", type(source).__name__)
         self.timeout_s = float(timeout_s)
         self._clock = clock
-        self.teleop = teleop if teleop is not None else TeleopConfig()
+        if teleop is None:
+            teleop = getattr(source, "default_teleop", None) or TeleopConfig()
+        self.teleop = teleop
         self._scale = float(self.teleop.motion_scale)
         self._R = tuple(tuple(float(v) for v in row) for row in self.teleop.R_task_master)
         self.has_clutch = bool(getattr(source, "has_clutch", False))

@@ -87,12 +87,32 @@ def main(seconds: float = 3.0) -> dict[str, float]:
     errs, lat_recv, lat_seen = loop(dev, seconds)
     p.wait()
     print(f"1 kHz stream, 1 kHz loop ({len(lat_recv)} samples seen)")
-    print(f"  sender -> receiver thread [us]  {pct(lat_recv)}")
-    print(f"  sender -> seen by the loop [us] {pct(lat_seen)}  (includes the loop's wait)")
-    print(f"  loop period error [us]          {pct(errs)}")
+    print(f"  sender -> kernel arrival (t_recv_s) [us] {pct(lat_recv)}")
+    print(f"  sender -> seen by the loop [us]         {pct(lat_seen)}  (incl. the loop's wait)")
+    print(f"  loop period error [us]                  {pct(errs)}")
     out["recv_latency_p50_s"] = float(np.percentile(lat_recv, 50))
     out["recv_latency_p99_s"] = float(np.percentile(lat_recv, 99))
     out["loop_err_p99_s"] = float(np.percentile(errs, 99))
+
+    # 1b. arrival -> published by the receiver thread, seen by a reader polling every 50 us
+    p = sender(src.port, 1000.0, 3.0)
+    t_give_up = time.monotonic() + 10.0  # wait for the sender's first sample
+    while time.monotonic() < t_give_up:
+        s = src.latest()
+        if s is not None and time.monotonic() - s.t_recv_s < 0.01:
+            break
+        time.sleep(0.001)
+    pub, seen, t_end = [], src.latest().seq, time.monotonic() + 1.0
+    while time.monotonic() < t_end:
+        s = src.latest()
+        if s is not None and s.seq != seen:
+            seen = s.seq
+            pub.append(time.monotonic() - s.t_recv_s)
+        time.sleep(50e-6)
+    p.wait()
+    print(f"  kernel arrival -> latest() (50 us poll) [us] {pct(pub)}")
+    out["publish_latency_p50_s"] = float(np.percentile(pub, 50))
+    out["publish_latency_p99_s"] = float(np.percentile(pub, 99))
 
     # 2. cost per call
     n = 20000

@@ -1,0 +1,172 @@
+"""The page in a real headless Chromium (Debian's, through playwright): scene, UDP, questionnaire.
+
+Loopback only: the viewer and the UDP device bind 127.0.0.1, the sender sends to it.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosurg.study.store import StudyStore
+
+from .conftest import pixel_variance, start_live
+
+pytestmark = pytest.mark.slow
+
+SCENE = (0, 0, 940, 720)  # the 3-D view, left of the panel, at 1280 x 720
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _listeners(proto: str, port: int) -> set[str]:
+    """Local addresses bound to ``port`` (/proc/net/tcp: LISTEN only; udp: all)."""
+    out = set()
+    for line in Path(f"/proc/net/{proto}").read_text().splitlines()[1:]:
+        f = line.split()
+        addr, p = f[1].split(":")
+        if int(p, 16) != port or (proto == "tcp" and f[3] != "0A"):
+            continue
+        out.add(socket.inet_ntoa(bytes.fromhex(addr)[::-1]))
+    return out
+
+
+def _open(browser, url: str):
+    page = browser.new_page(viewport={"width": 1280, "height": 720})
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=60_000)
+    page.get_by_text("cosurg").first.wait_for(timeout=60_000)
+    close = page.locator(".mantine-Notification-closeButton")  # viser's software-WebGL notice
+    try:
+        close.first.click(timeout=10_000, force=True)
+    except Exception:  # no notice on this machine
+        pass
+    return page
+
+
+def _shot(page) -> bytes:
+    return page.screenshot(timeout=120_000)
+
+
+def _diff(a: bytes, b: bytes) -> float:
+    from PIL import Image
+
+    ia = np.asarray(Image.open(io.BytesIO(a)).convert("L").crop(SCENE), dtype=np.float64)
+    ib = np.asarray(Image.open(io.BytesIO(b)).convert("L").crop(SCENE), dtype=np.float64)
+    return float(np.abs(ia - ib).mean())
+
+
+def _wait(pred, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir):
+    from cosurg.operators.udp import UDPSender
+
+    vport, uport = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    proc, url = start_live([
+        "--participant", "P01", "--out", str(out_dir), "--device", "udp", "--protocol",
+        "single", "--mode", "none", "--autostart", "--no-questionnaire",
+        "--udp-port", str(uport), "--port", str(vport),
+    ])  # fmt: skip
+    sender = UDPSender(port=uport)
+    state = {"x": 0.0, "estop": False, "run": True}
+
+    def stream() -> None:  # 200 Hz, the handle at (x, 0, 0) mm in the device frame
+        while state["run"]:
+            sender.send((state["x"], 0.0, 0.0), estop=state["estop"])
+            time.sleep(0.005)
+
+    th = threading.Thread(target=stream, daemon=True)
+    try:
+        # Binding: the page and the device listen on the loopback address only.
+        assert _listeners("tcp", int(url.rsplit(":", 1)[1])) == {"127.0.0.1"}
+        _wait(lambda: _listeners("udp", uport) == {"127.0.0.1"}, 30, "the udp socket")
+        page = _open(browser, url)
+        th.start()  # valid samples: the trial starts (--autostart), the hand stands still
+        time.sleep(3.0)
+        before = _shot(page)
+        assert pixel_variance(before, SCENE) > 20.0  # a scene, not a blank canvas
+        t0 = time.monotonic()
+        while (s := time.monotonic() - t0) < 2.0:  # a straight 100 mm line along x
+            state["x"] = 50.0 * s
+            time.sleep(0.005)
+        state["x"] = 100.0
+        time.sleep(1.0)
+        after = _shot(page)
+        assert _diff(before, after) > 0.5  # the tool, its trail and the PSM moved
+        state["estop"] = True  # the device's e-stop bit ends the trial (aborted, kept)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        state["run"] = False
+        sender.close()
+        if proc.poll() is None:
+            proc.kill()
+    with StudyStore.open(out_dir / "study.db") as store:
+        (row,) = store.trials()
+        rec = store.samples(row["id"])
+    # Aborted by the e-stop bit, or done at the time limit if the screenshots were slow.
+    assert row["status"] in ("aborted", "done")
+    m = rec["measured"][~rec["held"]]
+    # Motion scale 0.2: 100 mm of handle -> 20 mm of tool along +x, straight.
+    assert m[:, 0].max() - m[:, 0].min() == pytest.approx(20.0, abs=0.5)
+    assert np.ptp(m[:, 1]) < 0.05 and np.ptp(m[:, 2]) < 0.05
+    assert np.all(np.diff(m[:, 0]) > -1e-6)
+
+
+def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
+    vport = _free_port(socket.SOCK_STREAM)
+    proc, url = start_live([
+        "--participant", "P03", "--out", str(out_dir), "--device", "simulated",
+        "--protocol", "single", "--mode", "auto", "--autostart", "--port", str(vport),
+    ])  # fmt: skip
+    try:
+        page = _open(browser, url)
+        time.sleep(2.5)
+        shot = _shot(page)  # mid-trial: the README's picture
+        assert pixel_variance(shot, SCENE) > 20.0
+        keep = os.environ.get("COSURG_SCREENSHOT")
+        if keep:
+            Path(keep).write_bytes(shot)
+        page.get_by_role("button", name="Submit answers").wait_for(timeout=120_000)
+        # Incomplete: refused in the page, nothing stored.
+        page.get_by_role("button", name="Submit answers").click(force=True)
+        page.get_by_text("Not submitted").wait_for(timeout=30_000)
+        with StudyStore.open(out_dir / "study.db") as store:
+            assert store.answers() == []
+        for label, score in (("I could reach the target in one go (auto)", "4 agree"),
+                             ("I could follow the path (auto)", "2 disagree")):  # fmt: skip
+            page.get_by_label(label).click(force=True)
+            page.get_by_role("option", name=score).click(force=True)
+            page.get_by_label(label).and_(page.locator(f'[value="{score}"]')).wait_for(
+                timeout=30_000
+            )
+        page.get_by_role("button", name="Submit answers").click(force=True)
+        page.get_by_text("Thank you").first.wait_for(timeout=30_000)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with StudyStore.open(out_dir / "study.db") as store:
+        got = {(a.participant, a.mode, a.after_trials, a.statement, a.score)
+               for a in store.answers()}  # fmt: skip
+    assert got == {("P03", "auto", 1, "efficiency", 4), ("P03", "auto", 1, "performance", 2)}
+    assert (out_dir / "report.html").exists()

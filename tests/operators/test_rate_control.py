@@ -215,3 +215,22 @@ def test_spacemouse_poll_drains_queued_reports_and_maps_buttons():
     assert defl == pytest.approx((0.2, -0.3, 0.4)) and engaged and start and not estop
     r._dev = FakeSpaceMouse([State(3, 0, 0, 0, [0, 1])])
     assert r.poll()[3] is True
+
+
+def test_a_reopened_source_continues_from_its_handle_position():
+    """Fake reader: deflection on x, then at rest after a close/open (no jump back to 0)."""
+    moving = ScriptedReader([((1.0, 0.0, 0.0), True, False, False)])
+    still = ScriptedReader([((0.0, 0.0, 0.0), True, False, False)])
+    readers = iter([moving, still])
+    src = RateControlSource(lambda: next(readers), has_clutch=False, poll_hz=200.0)
+    src.open()
+    time.sleep(0.05)
+    src.close()
+    before = src.latest()
+    assert before.position_mm[0] > 0.0
+    src.open()
+    time.sleep(0.05)
+    after = src.latest()
+    src.close()
+    assert after.seq > before.seq
+    assert after.position_mm.tolist() == before.position_mm.tolist()

@@ -184,9 +184,10 @@ class RateControlSource:
             return
         self._ready.set()
         period = 1.0 / self.poll_hz
-        pos = (0.0, 0.0, 0.0)
+        last = self._sample  # a re-opened source continues where its handle was
+        pos = (0.0, 0.0, 0.0) if last is None else tuple(last.position_mm.tolist())
         t_prev = self._clock()
-        seq = 0
+        seq = 0 if last is None else last.seq + 1
         try:
             deadline = t_prev
             while not self._stop.is_set():

@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from cosurg.study.paths import LearnedPath
 
 __all__ = [
+    "CURVATURE_VARIANTS",
     "FINDINGS",
     "SIGNIFICANCE",
     "Comparison",
@@ -36,7 +37,12 @@ __all__ = [
     "FindingSpec",
     "StudyNumbers",
     "Verdict",
+    "as_float",
     "evaluate_findings",
+    "fmt_num",
+    "fmt_p",
+    "mean_sd",
+    "trial_values",
 ]
 
 FloatArray = NDArray[np.float64]

@@ -40,11 +40,14 @@ __all__ = [
     "IRL_RUNS",
     "IRLRun",
     "LearnedPath",
+    "cache_file",
     "cache_key",
     "learn_path",
     "learn_paths",
+    "load_cache",
     "missing_paths",
     "run_irl",
+    "save_cache",
 ]
 
 FloatArray = NDArray[np.float64]

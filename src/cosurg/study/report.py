@@ -60,6 +60,7 @@ __all__ = [
     "REPORT_METRICS",
     "SECTIONS",
     "LikertAnswer",
+    "PathFigure",
     "ReportInputs",
     "Representative",
     "build_report",

@@ -70,11 +70,16 @@ def browser():
             b.close()
 
 
-def start_live(args: list[str], env_extra: dict[str, str] | None = None) -> tuple[subprocess.Popen, str]:
+def start_live(
+    args: list[str], env_extra: dict[str, str] | None = None
+) -> tuple[subprocess.Popen, str]:
     """Start ``cosurg live ARGS``; return the process and the page's URL it printed."""
     env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_extra or {}))
     proc = subprocess.Popen(
-        [*COSURG, "live", *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [*COSURG, "live", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
         env=env,
     )
     deadline = time.monotonic() + 120

@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import io
 import os
-import shutil
 import socket
-import subprocess
 import threading
 import time
 from pathlib import Path

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosurg.errors import StoreError
-from cosurg.live.viewer import RULE_COLOURS, RULE_NAMES, psm_segments
+from cosurg.live.viewer import RULE_COLOURS, RULE_NAMES, box_edges, psm_segments
 
 __all__ = ["ReplayViewer", "alpha_colours", "rule_colours", "serve_replay"]
 
@@ -90,17 +90,11 @@ class ReplayViewer:
             control_layout="fixed", dark_mode=True, show_logo=False, show_share_button=False
         )
         c = self.frame.to_base_m(0.5 * (self.workspace.lo_mm + self.workspace.hi_mm))
-        server.initial_camera.position = (c[0] + 0.13, c[1] - 0.19, c[2] + 0.13)
-        server.initial_camera.look_at = (c[0], c[1], c[2] + 0.015)
+        server.initial_camera.position = (c[0] + 0.10, c[1] - 0.15, c[2] + 0.10)
+        server.initial_camera.look_at = (c[0], c[1], c[2] + 0.01)
         size = np.asarray(self.workspace.hi_mm - self.workspace.lo_mm) / 1000.0
         s = server.scene
-        s.add_box(
-            "/workspace",
-            color=(120, 160, 220),
-            dimensions=tuple(size),
-            wireframe=True,
-            position=tuple(c),
-        )
+        s.add_line_segments("/workspace", box_edges(c, size), (120, 160, 220), thickness=0.0006)
         s.add_icosphere("/rcm", radius=0.004, color=(255, 140, 0))
         s.add_label("/rcm/label", "RCM", position=(0.0, 0.0, 0.01))
         self._lock = threading.Lock()

@@ -39,7 +39,7 @@ from cosurg.live.loop import LiveSlot
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["LIKERT_CHOICES", "RULE_COLOURS", "Viewer", "psm_segments"]
+__all__ = ["LIKERT_CHOICES", "RULE_COLOURS", "Viewer", "box_edges", "psm_segments"]
 
 MAX_RATE_HZ = 30.0
 TRAIL_S = 2.0
@@ -88,6 +88,19 @@ def psm_segments(q: FloatArray) -> FloatArray:
     j1 = jaw * c + cross * s
     j2 = jaw * c - cross * s
     return np.array([[top, np.zeros(3)], [np.zeros(3), o4], [o4, o6], [o6, o6 + j1], [o6, o6 + j2]])
+
+
+def box_edges(centre: FloatArray, size: FloatArray) -> NDArray[np.float32]:
+    """(12, 2, 3) edges of an axis-aligned box (centre, size in the same units)."""
+    corners = np.array([[i, j, k] for i in (-0.5, 0.5) for j in (-0.5, 0.5) for k in (-0.5, 0.5)])
+    pts = np.asarray(centre) + corners * np.asarray(size)
+    pairs = [
+        (a, b)
+        for a in range(8)
+        for b in range(a + 1, 8)
+        if np.count_nonzero(corners[a] != corners[b]) == 1
+    ]
+    return np.array([[pts[a], pts[b]] for a, b in pairs], dtype=np.float32)
 
 
 def _polyline_segments(points: FloatArray, max_points: int = 400) -> FloatArray:
@@ -168,8 +181,8 @@ class Viewer:
         )
         server.scene.set_up_direction("+z")
         c = self._box_centre_m()
-        server.initial_camera.position = (c[0] + 0.13, c[1] - 0.19, c[2] + 0.13)
-        server.initial_camera.look_at = (c[0], c[1], c[2] + 0.015)
+        server.initial_camera.position = (c[0] + 0.10, c[1] - 0.15, c[2] + 0.10)
+        server.initial_camera.look_at = (c[0], c[1], c[2] + 0.01)
 
         @server.on_client_connect
         def _(_client: Any) -> None:
@@ -269,13 +282,7 @@ class Viewer:
         c = self._box_centre_m()
         size = np.asarray(ws.hi_mm - ws.lo_mm, dtype=np.float64) / 1000.0
         s.configure_default_lights(True, cast_shadow=False)
-        s.add_box(
-            "/workspace",
-            color=(120, 160, 220),
-            dimensions=tuple(size),
-            wireframe=True,
-            position=tuple(c),
-        )
+        s.add_line_segments("/workspace", box_edges(c, size), (120, 160, 220), thickness=0.0006)
         s.add_icosphere("/rcm", radius=0.004, color=(255, 140, 0))
         s.add_label("/rcm/label", "RCM", position=(0.0, 0.0, 0.01))
         self._ref = s.add_line_segments(

@@ -46,8 +46,10 @@ def cmd_learn(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from cosurg.demos import Demonstration, load_demo
-    from cosurg.lfd import ALGOS, GridMDP, IRLConfig, learn
+    from cosurg.lfd import ALGOS, GridMDP, IRLConfig, learn, learn_joint
+    from cosurg.lfd.evaluate import reproduction_error
     from cosurg.lfd.figures import plot_learning_curves
+    from cosurg.planning import plan_path
     from cosurg.workspace import Grid
 
     if args.seed < 0:  # checked before any progress bar is drawn
@@ -59,51 +61,86 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.episodes is not None:
         cfg = replace(cfg, episodes=args.episodes)
     grid = Grid(shape=(args.grid, args.grid, args.grid))
-    mdp = GridMDP(grid, args.connectivity)
+    mdp = GridMDP(grid, args.connectivity)  # checks the memory estimate before allocating
     demos = [load_demo(d) for d in args.demo]
+    if args.joint and len(demos) < 2:
+        raise ConfigError("--joint: needs two or more --demo")
+    groups = [demos] if args.joint else [[d] for d in demos]
     out_root = Path(args.out)
     lines = []
-    for demo in demos:
-        out = out_root if len(demos) == 1 else out_root / demo.name.replace("bundled:", "trial_")
+    for group in groups:
+        label = " + ".join(d.name for d in group)
+        name0 = group[0].name
+        one = (
+            name0.replace("bundled:", "trial_")
+            if name0.startswith("bundled:")
+            else Path(name0).stem
+        )
+        out = out_root if len(groups) == 1 else out_root / one
         out.mkdir(parents=True, exist_ok=True)
         summary: dict[str, dict[str, Any]] = {}
         histories = {}
         for algo in algos:
             n = cfg.iterations if cfg.estimator == "exact" else cfg.episodes
-            with _progress(f"{demo.name} {algo} ({cfg.estimator})", n) as bar:
-                done = learn(
-                    demo.positions,
-                    algo,
-                    cfg,
-                    seed=args.seed,
-                    mdp=mdp,
-                    progress=lambda _i, _n: bar.update(1),
+            with _progress(f"{label} {algo} ({cfg.estimator})", n) as bar:
+                kw: dict[str, Any] = dict(
+                    seed=args.seed, mdp=mdp, progress=lambda _i, _n: bar.update(1)
                 )
+                if args.joint:
+                    names = [d.name for d in group]
+                    done = learn_joint([d.positions for d in group], algo, cfg, names=names, **kw)
+                else:
+                    done = learn(group[0].positions, algo, cfg, **kw)
             res = done.result
             d = done.policy.save(out / algo, res.history)
-            centres = grid.centre_of(res.path)
-            # Evenly spaced times over the demonstration's duration, so the file
-            # is itself a valid demonstration.
-            t = np.linspace(0.0, demo.duration_s, len(centres))
-            Demonstration(t, centres).save(d / "learned_path.csv")
-            entry = done.summary.to_dict()
+            per = []
+            for k, (demo, s_k) in enumerate(zip(group, done.per_demo, strict=True)):
+                pos = done.demos_mm[k]
+                plan = plan_path(done.policy, pos[0], pos[-1])
+                if len(plan.smooth_mm) > 1:
+                    s_k = s_k.with_reproduction(*reproduction_error(plan.smooth_mm, pos))
+                per.append(s_k)
+                centres = grid.centre_of(plan.states)
+                # Evenly spaced times over the demonstration's duration, so the file
+                # is itself a valid demonstration.
+                t = np.linspace(0.0, demo.duration_s, len(centres))
+                suffix = f"_{k + 1}" if len(group) > 1 else ""
+                Demonstration(t, centres).save(d / f"learned_path{suffix}.csv")
+                if not s_k.ok:
+                    print(
+                        f"cosurg: warning: {demo.name} {algo}: learning failed: "
+                        f"{'; '.join(s_k.problems())} (see {out / 'summary.json'})",
+                        file=sys.stderr,
+                    )
+            worst = min(per, key=lambda s: (s.ok, s.demo_match))
+            entry = worst.to_dict()
+            if len(group) > 1:
+                entry["per_demo"] = {dm.name: s.to_dict() for dm, s in zip(group, per, strict=True)}
             summary[algo] = entry
             histories[algo] = res.history
+            repro = (
+                f"repro={worst.repro_mean_mm:.2f}/{worst.repro_max_mm:.2f}mm "
+                if worst.repro_mean_mm is not None and worst.repro_max_mm is not None
+                else ""
+            )
             lines.append(
-                f"{demo.name:>10} {algo:>6}: reached={entry['reached_target']!s:5} "
-                f"demo_match={entry['demo_match']:.2f} success_rate={entry['success_rate']:.3f} "
-                f"convergence={entry['convergence_episode']} wall={entry['wall_s']:.2f}s"
+                f"{label:>10} {algo:>6}: ok={worst.ok!s:5} reached={worst.reached_target!s:5} "
+                f"demo_match={worst.demo_match:.2f} {repro}"
+                f"success_rate={worst.success_rate:.3f} "
+                f"convergence={worst.convergence_episode} wall={worst.wall_s:.2f}s"
             )
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         if len(algos) == 2:
-            fig = plot_learning_curves(histories, title=demo.name)
+            fig = plot_learning_curves(histories, title=label)
             fig.savefig(out / "learning_curves.png", dpi=120)
         _write_config(
             out,
             "learn",
             {
                 "seed": args.seed,
-                "demo": demo.name,
+                "demo": label,
+                "demos": [d.name for d in group],
+                "joint": bool(args.joint),
                 "algos": list(algos),
                 "grid_shape": list(grid.shape),
                 "workspace_lo_mm": list(grid.workspace.lo),
@@ -260,9 +297,15 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument(
         "--demo",
         nargs="+",
+        action="extend",
         required=True,
         metavar="FILE|bundled:N",
-        help="one or more demonstrations (CSV or NPZ files, or bundled:1..4)",
+        help="one or more demonstrations (CSV or NPZ files, or bundled:1..4); repeatable",
+    )
+    learn.add_argument(
+        "--joint",
+        action="store_true",
+        help="learn one reward from all demonstrations (one task; their ends must agree)",
     )
     learn.add_argument("--algo", choices=("deep", "linear", "both"), default="both")
     learn.add_argument("--estimator", choices=("exact", "sampled"), default="exact")

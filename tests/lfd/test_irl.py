@@ -24,7 +24,9 @@ def test_learned_greedy_path_reaches_target_and_matches_demo(mdp, algo, n):
     assert demo_match(res.path, states) >= 0.9
     assert res.reward.shape == (22**3,) and np.all(np.abs(res.reward) <= 1)
     assert res.q.shape == (22**3, 26) and np.all(np.isfinite(res.q))
-    assert len(res.history) == IRLConfig().iterations
+    # Early stop: at most `iterations` updates; the last `patience` ones fit the demo.
+    assert IRLConfig().patience <= len(res.history) <= IRLConfig().iterations
+    assert np.all(res.history.reached[-IRLConfig().patience :])
     np.testing.assert_array_equal(res.history.episode, np.arange(1, len(res.history) + 1))
     assert res.history.reached[-1] and res.history.demo_match[-1] == demo_match(res.path, states)
 
@@ -62,7 +64,8 @@ def test_entropy_pitfall_is_real_and_the_step_cost_prevents_it(mdp):
     growth = np.delete(v100 - v50, target)
     assert np.min(growth) > 50 * (np.log(26) - 1) * 0.9
     # With the step cost every reward is below -log|A| and the iteration converges.
-    cfg = IRLConfig()
+    cfg = IRLConfig.paper()
+    assert isinstance(cfg.reward_scale, float)
     cost = cfg.reward_scale + np.log(26) + cfg.step_margin
     r_max = cfg.reward_scale * 1.0 - cost
     assert r_max + np.log(26) == pytest.approx(-cfg.step_margin)

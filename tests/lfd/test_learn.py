@@ -1,6 +1,7 @@
 """The LfD pipeline: learn() and evaluate_policy() against values computed here."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -48,7 +49,7 @@ def bent():
 
 @pytest.mark.parametrize("algo", ["deep", "linear"])
 def test_learn_summary_is_the_evaluation_recomputed_by_hand(mdp, bent, algo):
-    cfg = IRLConfig(iterations=25)
+    cfg = IRLConfig(iterations=25, patience=0)
     done = learn(bent, algo, cfg, seed=3, mdp=mdp)
     states = discretise(mdp, bent)
     np.testing.assert_array_equal(done.demo_states, states)
@@ -87,7 +88,15 @@ def test_learn_summary_is_the_evaluation_recomputed_by_hand(mdp, bent, algo):
 def test_summary_dict_keeps_the_json_keys_and_round_trips(mdp, bent):
     s = learn(bent, "linear", IRLConfig(iterations=5), mdp=mdp).summary
     d = s.to_dict()
-    assert list(d) == SUMMARY_KEYS
+    assert list(d)[: len(SUMMARY_KEYS)] == SUMMARY_KEYS  # then issue 10's additions
+    assert list(d)[len(SUMMARY_KEYS) :] == ["reward_scale", "repro_mean_mm", "repro_max_mm", "ok"]
+    assert d["ok"] is s.ok and d["repro_mean_mm"] is None
+    good = replace(s, reached_target=True, demo_match=0.95)
+    assert good.ok and good.problems() == []
+    bad = good.with_reproduction(1.5, 3.0)
+    assert not bad.ok and bad.problems() == ["reproduction error 1.50 mm > 1.0 mm (mean)"]
+    assert good.with_reproduction(0.2, 0.5).ok
+    assert replace(good, demo_match=0.85).problems() == ["demo_match 0.85 < 0.9"]
     assert d["return"] == s.paper_return
     back = IRLSummary.from_dict("linear", json.loads(json.dumps(d)))
     assert back == s

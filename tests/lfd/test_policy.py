@@ -21,6 +21,7 @@ def test_policy_round_trip(tmp_path, done):
     pol = done.policy
     d = pol.save(tmp_path / "deep", done.result.history)
     assert sorted(p.name for p in d.iterdir()) == [
+        "demonstrations.npz",
         "history.csv",
         "policy.json",
         "q.npy",
@@ -34,6 +35,8 @@ def test_policy_round_trip(tmp_path, done):
     assert (back.start_state, back.target_state) == (pol.start_state, pol.target_state)
     assert (back.algo, back.estimator) == ("deep", "exact")
     np.testing.assert_array_equal(back.mdp().next_state, pol.mdp().next_state)
+    assert len(back.demos_mm) == 1
+    np.testing.assert_array_equal(back.demos_mm[0], pol.demos_mm[0])
     # The parent directory of deep/ (and linear/) loads deep.
     assert LearnedPolicy.load(tmp_path).algo == "deep"
 

@@ -16,8 +16,10 @@ from cosurg.lfd.evaluate import (
     IRLSummary,
     convergence_episode,
     demo_match,
+    distance_to_polyline,
     evaluate_policy,
     paper_return,
+    reproduction_error,
     start_states,
     success_rate,
 )
@@ -32,7 +34,7 @@ from cosurg.lfd.irl import (
     MaxEntIRL,
     make_irl,
 )
-from cosurg.lfd.learn import Learned, learn
+from cosurg.lfd.learn import END_TOL_MM, Learned, learn, learn_joint
 from cosurg.lfd.mdp import GridMDP, discretise, greedy_reaches, greedy_rollout, neighbour_moves
 from cosurg.lfd.policy import LearnedPolicy
 from cosurg.lfd.qlearning import QLearner, QLearningConfig, sample_visitation
@@ -41,6 +43,7 @@ from cosurg.lfd.soft_vi import VisitationSolver, soft_policy, soft_value_iterati
 
 __all__ = [
     "ALGOS",
+    "END_TOL_MM",
     "ESTIMATORS",
     "DeepMaxEntIRL",
     "GridMDP",
@@ -58,14 +61,17 @@ __all__ = [
     "convergence_episode",
     "demo_match",
     "discretise",
+    "distance_to_polyline",
     "evaluate_policy",
     "greedy_reaches",
     "greedy_rollout",
     "learn",
+    "learn_joint",
     "make_irl",
     "neighbour_moves",
     "paper_return",
     "plot_learning_curves",
+    "reproduction_error",
     "sample_visitation",
     "soft_policy",
     "soft_value_iteration",

@@ -4,7 +4,7 @@ success rate from a start box, and the convergence episode."""
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -15,6 +15,11 @@ from cosurg.lfd.mdp import GridMDP, greedy_reaches
 
 if TYPE_CHECKING:
     from cosurg.lfd.irl import IRLResult
+
+OK_DEMO_MATCH = 0.9
+"""Below this demo match, learning has failed (a warning, ``"ok": false``)."""
+OK_REPRO_MEAN_MM = 1.0
+"""Above this mean reproduction error [mm], learning has failed."""
 
 # Half-size of the start box of Sec. V-A: x, y over 10 mm and z over 17.5 mm [mm].
 PAPER_START_BOX_HALF_MM = (5.0, 5.0, 8.75)
@@ -84,7 +89,11 @@ class IRLSummary:
         convergence_episode: see :func:`convergence_episode`.
         wall_s: wall time of the run [s].
         updates: rows of the history (iterations or episodes).
-        demo_cells: cells of the discretised demonstration.
+        demo_cells: cells of the discretised demonstration (of the longest one).
+        reward_scale: beta the run used.
+        repro_mean_mm, repro_max_mm: mean and max distance from the smoothed planned
+            path to the demonstration [mm] (:func:`reproduction_error`); None until
+            a planner fills them in (the planner lives above this layer).
     """
 
     algo: str
@@ -97,6 +106,37 @@ class IRLSummary:
     wall_s: float
     updates: int
     demo_cells: int
+    reward_scale: float = 5.0
+    repro_mean_mm: float | None = None
+    repro_max_mm: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Learning worked: the greedy path reaches the target, matches at least
+        :data:`OK_DEMO_MATCH` of the demonstration, and (if measured) the planned path
+        lies within :data:`OK_REPRO_MEAN_MM` of it on average."""
+        return (
+            self.reached_target
+            and self.demo_match >= OK_DEMO_MATCH
+            and (self.repro_mean_mm is None or self.repro_mean_mm <= OK_REPRO_MEAN_MM)
+        )
+
+    def problems(self) -> list[str]:
+        """Why :attr:`ok` is False, one phrase per failed criterion (empty if ok)."""
+        out = []
+        if not self.reached_target:
+            out.append("the greedy path does not reach the target")
+        if self.demo_match < OK_DEMO_MATCH:
+            out.append(f"demo_match {self.demo_match:.2f} < {OK_DEMO_MATCH}")
+        if self.repro_mean_mm is not None and self.repro_mean_mm > OK_REPRO_MEAN_MM:
+            out.append(
+                f"reproduction error {self.repro_mean_mm:.2f} mm > {OK_REPRO_MEAN_MM} mm (mean)"
+            )
+        return out
+
+    def with_reproduction(self, mean_mm: float, max_mm: float) -> IRLSummary:
+        """A copy with the planned path's reproduction error filled in."""
+        return replace(self, repro_mean_mm=float(mean_mm), repro_max_mm=float(max_mm))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON entry of ``summary.json`` (keyed by algo there, so no ``algo`` key)."""
@@ -110,6 +150,10 @@ class IRLSummary:
             "wall_s": self.wall_s,
             "updates": self.updates,
             "demo_cells": self.demo_cells,
+            "reward_scale": self.reward_scale,
+            "repro_mean_mm": self.repro_mean_mm,
+            "repro_max_mm": self.repro_max_mm,
+            "ok": self.ok,
         }
 
     @classmethod
@@ -131,6 +175,9 @@ class IRLSummary:
                 wall_s=float(d["wall_s"]),
                 updates=int(d["updates"]),
                 demo_cells=int(d["demo_cells"]),
+                reward_scale=float(d.get("reward_scale", 5.0)),
+                repro_mean_mm=None if d.get("repro_mean_mm") is None else float(d["repro_mean_mm"]),
+                repro_max_mm=None if d.get("repro_max_mm") is None else float(d["repro_max_mm"]),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise DataError(f"IRL summary of {algo!r}: bad or missing {exc}") from None
@@ -160,6 +207,7 @@ def evaluate_policy(
     starts = start_states(mdp, start_mm, n_starts, seed=seed)
     path = result.path
     return IRLSummary(
+        reward_scale=result.reward_scale,
         algo=result.algo,
         estimator=result.estimator,
         success_rate=success_rate(mdp, result.q, starts, target, max_steps),
@@ -171,3 +219,40 @@ def evaluate_policy(
         updates=len(result.history),
         demo_cells=len(demo_states),
     )
+
+
+def distance_to_polyline(points_mm: ArrayLike, polyline_mm: ArrayLike) -> NDArray[np.float64]:
+    """Distance of each point to the nearest point of a polyline [mm].
+
+    Args:
+        points_mm: (M, 3) points [mm].
+        polyline_mm: (N, 3) vertices of the polyline [mm], N >= 1.
+    Returns:
+        (M,) distances [mm].
+    """
+    p = np.asarray(points_mm, dtype=np.float64)
+    v = np.asarray(polyline_mm, dtype=np.float64)
+    if len(v) == 1:
+        return np.linalg.norm(p - v[0], axis=1)
+    a, ab = v[:-1], np.diff(v, axis=0)  # (N-1, 3)
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(p))
+    for i in range(0, len(p), 256):  # blocks of 256 points keep the (B, N, 3) temporaries small
+        q = p[i : i + 256, None, :]
+        t = np.clip(np.einsum("bnj,nj->bn", q - a, ab) / ab2, 0.0, 1.0)
+        d = q - (a + t[..., None] * ab)
+        out[i : i + 256] = np.sqrt(np.einsum("bnj,bnj->bn", d, d).min(axis=1))
+    return out
+
+
+def reproduction_error(path_mm: ArrayLike, demo_mm: ArrayLike) -> tuple[float, float]:
+    """Mean and max distance from a planned path to the demonstration [mm].
+
+    Args:
+        path_mm: (M, 3) smoothed planned path [mm].
+        demo_mm: (N, 3) demonstration positions [mm].
+    Returns:
+        (mean, max) of :func:`distance_to_polyline` over the path's points [mm].
+    """
+    d = distance_to_polyline(path_mm, demo_mm)
+    return float(d.mean()), float(d.max())

@@ -22,12 +22,12 @@ than a 30-cell demonstrated detour, and no reward in range could prefer it.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import ConfigError
 from cosurg.lfd import reward_net
@@ -48,6 +48,9 @@ ALGOS: tuple[Algo, ...] = ("deep", "linear")
 ESTIMATORS: tuple[Estimator, ...] = ("exact", "sampled")
 Progress = Callable[[int, int], None]
 
+AUTO_MIN_SCALE = 5.0
+"""Smallest beta of ``reward_scale="auto"``: the fixed scale of the paper's rows."""
+
 
 @dataclass(frozen=True)
 class IRLConfig:
@@ -60,19 +63,28 @@ class IRLConfig:
             ``update_every`` episodes.
         learning_rate: Adam step size on the reward parameters.
         weight_decay: lambda of the Gaussian prior log P(theta) (eq. (2)-(3)).
-        reward_scale: beta, see the module docstring.
+        reward_scale: beta, see the module docstring; ``"auto"`` chooses it from
+            the demonstration (:func:`resolve_reward_scale`).
+        detour_safety: factor on the smallest beta a detour needs (``"auto"``).
+        patience: ``exact``: stop once the greedy path has stayed the same, reached
+            the target and matched at least ``stop_match`` of the demonstrated cells
+            for this many updates in a row; 0 runs all ``iterations``.
+        stop_match: see ``patience``.
         step_margin: margin of the step cost [nats], see the module docstring.
         gamma: discount of the soft value iteration (``exact``).
         rollout_steps: step limit of greedy rollouts [moves].
     """
 
     estimator: Estimator = "exact"
-    iterations: int = 40
+    iterations: int = 80
     episodes: int = 1000
     update_every: int = 10
-    learning_rate: float = 0.05
+    learning_rate: float = 0.1
     weight_decay: float = 1e-4
-    reward_scale: float = 5.0
+    reward_scale: float | Literal["auto"] = "auto"
+    detour_safety: float = 2.0
+    patience: int = 5
+    stop_match: float = 0.95
     step_margin: float = 1.0
     gamma: float = 1.0
     rollout_steps: int = 200
@@ -84,13 +96,29 @@ class IRLConfig:
         for name in ("iterations", "episodes", "update_every", "rollout_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: {getattr(self, name)}; expected >= 1")
+        if self.patience < 0 or not 0.0 <= self.stop_match <= 1.0:
+            raise ConfigError(
+                f"patience: {self.patience}, stop_match: {self.stop_match}; "
+                "expected patience >= 0 and 0 <= stop_match <= 1"
+            )
         if not 0.0 < self.gamma <= 1.0:
             raise ConfigError(f"gamma: {self.gamma}; expected 0 < gamma <= 1")
-        if self.reward_scale <= 0 or self.step_margin <= 0:
-            raise ConfigError("reward_scale and step_margin must be > 0")
+        if self.reward_scale != "auto" and not (
+            isinstance(self.reward_scale, int | float) and self.reward_scale > 0
+        ):
+            raise ConfigError(f"reward_scale: {self.reward_scale!r}; expected > 0 or 'auto'")
+        if not self.step_margin > 0 or not self.detour_safety > 0:
+            raise ConfigError("step_margin and detour_safety must be > 0")
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
+
+    @classmethod
+    def paper(cls, **changes: object) -> IRLConfig:
+        """The settings of the paper's rows (Fig. 6, Sec. V-A success rates) as first
+        measured here: fixed beta = 5, 40 iterations, Adam step 0.05 (with the 22^3 grid)."""
+        base = cls(reward_scale=AUTO_MIN_SCALE, iterations=40, learning_rate=0.05, patience=0)
+        return replace(base, **changes)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,7 +131,8 @@ class IRLResult:
         q: (S, A) Q-table; the greedy policy is ``q.argmax(1)``.
         history: one row per update: eq. (12) return, gradient norm, time, demo
             match and whether the greedy path reaches the target.
-        path: greedy cell path from the demonstration's start.
+        path: greedy cell path from the (first) demonstration's start.
+        reward_scale: beta used (``IRLConfig.reward_scale`` resolved).
     """
 
     algo: Algo
@@ -115,6 +144,7 @@ class IRLResult:
     path: NDArray[np.int64]
     reached_target: bool
     wall_s: float
+    reward_scale: float = AUTO_MIN_SCALE
 
     @property
     def policy(self) -> NDArray[np.int64]:
@@ -170,6 +200,7 @@ class _NetReward(_RewardModel):
 
 class _MaxEntBase:
     algo: Algo
+    match_length: bool = False  # exact estimator: E[mu] scaled to the demo's length
 
     def __init__(self, mdp: GridMDP, config: IRLConfig | None = None, seed: int = 0):
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -181,41 +212,57 @@ class _MaxEntBase:
     def _model(self, rng: np.random.Generator) -> _RewardModel:
         raise NotImplementedError
 
-    def fit(self, demo_states: NDArray[np.int64], progress: Progress | None = None) -> IRLResult:
-        """Learn from one demonstration's cell path (see :func:`cosurg.lfd.mdp.discretise`)."""
-        demo = np.asarray(demo_states, dtype=np.int64)
-        if demo.ndim != 1 or demo.size < 2:
-            raise ConfigError("demonstration cell path: need at least 2 cells")
+    def fit(
+        self,
+        demo_states: NDArray[np.int64] | Sequence[NDArray[np.int64]],
+        progress: Progress | None = None,
+    ) -> IRLResult:
+        """Learn from the cell path of one demonstration, or of several (a list).
+
+        Several demonstrations share one target (their last cell); the demonstrated
+        visitation is their mean, and the expected one starts from the mean of their
+        start cells (MaxEnt IRL with several trajectories). The history's return,
+        match and ``reached`` are those of the worst demonstration (lowest match).
+
+        Args:
+            demo_states: (T,) states (see :func:`cosurg.lfd.mdp.discretise`), or a
+                list of them.
+        """
+        demos = _as_demos(demo_states)
         cfg, mdp = self.config, self.mdp
         rng = np.random.default_rng(self.seed)
         model = self._model(rng)
-        start, target = int(demo[0]), int(demo[-1])
-        mu_d = np.bincount(demo, minlength=mdp.n_states).astype(np.float64)
-        cost = cfg.reward_scale + np.log(mdp.n_actions) + cfg.step_margin
-        beta = np.float32(cfg.reward_scale)
+        starts = [int(d[0]) for d in demos]
+        target = int(demos[0][-1])
+        mu_d = np.mean([np.bincount(d, minlength=mdp.n_states) for d in demos], axis=0)
+        scale = resolve_reward_scale(mdp, demos, cfg)
+        cost = scale + np.log(mdp.n_actions) + cfg.step_margin
+        beta = np.float32(scale)
 
         def mdp_reward() -> NDArray[np.float32]:
             return (beta * model.values() - np.float32(cost)).astype(np.float32)
 
         rows: list[tuple[float, ...]] = []
 
+        paths: list[list[int]] = []  # greedy paths of the last row, one per demonstration
+
         def row(i: int, q: NDArray[np.floating], gnorm: float) -> tuple[float, ...]:
-            path, reached = greedy_rollout(mdp.next_state, q, start, target, cfg.rollout_steps)
-            return (
-                i,
-                paper_return(path, demo),
-                gnorm,
-                time.perf_counter() - t0,
-                demo_match(path, demo),
-                float(reached),
-            )
+            worst: tuple[float, float, bool] | None = None
+            paths.clear()
+            for s0, demo in zip(starts, demos, strict=True):
+                path, reached = greedy_rollout(mdp.next_state, q, s0, target, cfg.rollout_steps)
+                paths.append(path.tolist())
+                m = demo_match(path, demo)
+                if worst is None or (m, reached) < (worst[1], worst[2]):
+                    worst = (paper_return(path, demo), m, reached)
+            assert worst is not None
+            return (i, worst[0], gnorm, time.perf_counter() - t0, worst[1], float(worst[2]))
 
         t0 = time.perf_counter()
         if cfg.estimator == "exact":
             solver = VisitationSolver(mdp.next_state)
             counts_m = count_matrix(mdp.next_state)
-            d0 = np.zeros(mdp.n_states)
-            d0[start] = 1.0
+            d0 = np.bincount(starts, minlength=mdp.n_states) / len(starts)
             v = None
             q: NDArray[np.floating] = np.zeros((mdp.n_states, mdp.n_actions))
 
@@ -225,13 +272,32 @@ class _MaxEntBase:
                 )
                 return q, v
 
+            same, last = 0, None
             for it in range(1, cfg.iterations + 1):
                 q, v = solve(v)
                 mu, _ = solver.visitation(soft_policy(q, v), d0, target)
+                if self.match_length:
+                    # The net's output is a tanh: a gradient whose sum is not zero
+                    # (the demonstration is longer than the soft-optimal paths, as on
+                    # every detour) moves all rewards together, and g saturates at +1
+                    # everywhere within 10 iterations (measured on a U-turn). The sum
+                    # is the path-length feature, which the step cost already fixes,
+                    # so it is projected out by matching E[mu] to the demo's length.
+                    mu = mu * (mu_d.sum() / mu.sum())
                 gnorm = model.ascend((beta * (mu_d - mu)).astype(np.float32))
                 rows.append(row(it, q, gnorm))
                 if progress:
                     progress(it, cfg.iterations)
+                # Early stop: the greedy paths (of the reward before this update) have
+                # stayed the same, reached the target and matched the demonstrations
+                # for `patience` updates in a row.
+                fit = rows[-1][5] > 0 and rows[-1][4] >= cfg.stop_match
+                same = same + 1 if fit and paths == last else (1 if fit else 0)
+                last = [list(p) for p in paths]
+                if cfg.patience and same >= cfg.patience:
+                    if progress:
+                        progress(cfg.iterations, cfg.iterations)
+                    break
             q, v = solve(v)
         else:
             learner = QLearner(mdp, target, cfg.qlearning, rng, cost)
@@ -249,24 +315,86 @@ class _MaxEntBase:
                     reward = mdp_reward().tolist()
                     counts[:] = 0.0
                     n_traj = 0
-                learner.episode(start, reward, counts)
+                learner.episode(starts[(ep - 1) % len(starts)], reward, counts)
                 n_traj += 1
                 rows.append(row(ep, learner.q, gnorm))
                 if progress:
                     progress(ep, cfg.episodes)
             q = learner.q
-        path, reached = greedy_rollout(mdp.next_state, q, start, target, cfg.rollout_steps)
+        path, reached = greedy_rollout(mdp.next_state, q, starts[0], target, cfg.rollout_steps)
         return IRLResult(
             algo=self.algo,
             estimator=cfg.estimator,
             reward=model.values().copy(),
             mdp_reward=mdp_reward(),
             q=q,
-            history=IRLHistory.from_array(np.asarray(rows, dtype=np.float64).reshape(-1, 6)),
+            history=IRLHistory(*(np.asarray(c) for c in zip(*rows, strict=True))),
             path=path,
             reached_target=reached,
             wall_s=time.perf_counter() - t0,
+            reward_scale=float(scale),
         )
+
+
+def _as_demos(
+    demo_states: NDArray[np.int64] | Sequence[NDArray[np.int64]],
+) -> list[NDArray[np.int64]]:
+    if isinstance(demo_states, np.ndarray) and demo_states.ndim == 1:
+        seq: Sequence[ArrayLike] = [demo_states]
+    else:
+        seq = list(demo_states)
+    demos = [np.asarray(d, dtype=np.int64) for d in seq]
+    if not demos:
+        raise ConfigError("demonstrations: need at least one")
+    for i, d in enumerate(demos):
+        if d.ndim != 1 or d.size < 2:
+            raise ConfigError(f"demonstration {i + 1} cell path: need at least 2 cells")
+        if d[-1] != demos[0][-1]:
+            raise ConfigError(
+                f"demonstration {i + 1} ends in cell {int(d[-1])}, demonstration 1 in "
+                f"{int(demos[0][-1])}; several demonstrations must share their target"
+            )
+    return demos
+
+
+def detour_need(mdp: GridMDP, demo_states: NDArray[np.int64]) -> float:
+    """max over cell pairs of ``(j - i - d) / (2 (d - 1))``, see :func:`resolve_reward_scale`.
+
+    ``d`` is the number of moves between cells i < j of the demonstration (Chebyshev
+    distance with 26 neighbours, Manhattan with 6); pairs with d < 2 or j - i <= d
+    are left out (no undemonstrated cell to pay for, or no saving).
+    """
+    cells = mdp.grid.unravel(np.asarray(demo_states, dtype=np.int64))
+    n = len(cells)
+    idx = np.arange(n)
+    best = 0.0
+    for a in range(0, n, 512):  # row blocks: (512, T) temporaries
+        diff = np.abs(cells[a : a + 512, None, :] - cells[None, :, :])
+        d = diff.max(axis=-1) if mdp.connectivity == 26 else diff.sum(axis=-1)
+        along = np.abs(idx[a : a + 512, None] - idx[None, :])
+        ok = (d >= 2) & (along > d)
+        if ok.any():
+            best = max(best, float(((along - d)[ok] / (2.0 * (d[ok] - 1))).max()))
+    return best
+
+
+def resolve_reward_scale(
+    mdp: GridMDP, demos: Sequence[NDArray[np.int64]], config: IRLConfig
+) -> float:
+    """beta of the run: ``config.reward_scale``, or for ``"auto"`` the scale a detour needs.
+
+    Demonstrated cells cost ``kappa = log|A| + margin`` nats a step at best, the
+    others ``kappa + 2 beta``. Leaving the demonstration between cells i and j at
+    ``d`` moves apart skips ``j - i - d`` demonstrated steps and pays ``d - 1``
+    undemonstrated cells, so the demonstrated route is the cheaper only when
+    ``beta > kappa (j - i - d) / (2 (d - 1))``. ``auto`` takes
+    ``max(AUTO_MIN_SCALE, detour_safety * kappa * need)`` over all demonstrations.
+    """
+    if config.reward_scale != "auto":
+        return float(config.reward_scale)
+    kappa = float(np.log(mdp.n_actions)) + config.step_margin
+    need = max(detour_need(mdp, d) for d in demos)
+    return max(AUTO_MIN_SCALE, config.detour_safety * kappa * need)
 
 
 class MaxEntIRL(_MaxEntBase):
@@ -282,6 +410,7 @@ class DeepMaxEntIRL(_MaxEntBase):
     """MaxEnt Deep IRL (Wulfmeier et al. 2016): r = g(f, theta), the 16-8-1 net of eq. (1)."""
 
     algo: Algo = "deep"
+    match_length = True
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
         return _NetReward(

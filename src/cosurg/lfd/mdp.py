@@ -50,12 +50,17 @@ class GridMDP:
 
     def __post_init__(self) -> None:
         moves = neighbour_moves(self.connectivity)
-        ijk = self.grid.unravel(np.arange(self.grid.n_states))  # (S, 3)
-        dest = ijk[:, None, :] + moves[None, :, :]  # (S, A, 3)
+        check_memory(self.grid, len(moves))
+        n_s = self.grid.n_states
+        ijk = self.grid.unravel(np.arange(n_s))  # (S, 3)
         shape = np.asarray(self.grid.shape)
-        inside = np.all((dest >= 0) & (dest < shape), axis=-1)
-        dest = np.where(inside[..., None], dest, ijk[:, None, :])  # off the edge: stay
-        nxt = self.grid.ravel(dest)
+        strides = np.array([shape[1] * shape[2], shape[2], 1])
+        nxt = np.empty((n_s, len(moves)), dtype=np.int64)
+        s_all = np.arange(n_s, dtype=np.int64)
+        for a, m in enumerate(moves):  # one action at a time: no (S, A, 3) temporary
+            dest = ijk + m
+            inside = np.all((dest >= 0) & (dest < shape), axis=1)
+            nxt[:, a] = np.where(inside, s_all + int(m @ strides), s_all)  # off the edge: stay
         moves.flags.writeable = False
         nxt.flags.writeable = False
         object.__setattr__(self, "actions", moves)
@@ -68,6 +73,48 @@ class GridMDP:
     @property
     def n_actions(self) -> int:
         return len(self.actions)
+
+
+# Bytes per state-action of an exact IRL run, counted from its allocations: the
+# neighbour table (8), the count matrix and the visitation solver's P^T (2 x 12),
+# their construction temporaries (3 x 8), Q, the soft policy and its exp (3 x 8),
+# plus the reward net per state (16 hidden units x float32 x ~8 arrays) and the
+# float64 vectors of soft VI.
+BYTES_PER_STATE_ACTION = 80
+BYTES_PER_STATE = 16 * 4 * 8 + 10 * 8
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo [bytes], or None where it cannot be read."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def estimated_bytes(grid: Grid, n_actions: int) -> int:
+    """Peak memory of learning on ``grid`` with ``n_actions`` moves, estimated [bytes]."""
+    return grid.n_states * (n_actions * BYTES_PER_STATE_ACTION + BYTES_PER_STATE)
+
+
+def check_memory(grid: Grid, n_actions: int, available: int | None = None) -> None:
+    """Raise before allocating if learning on ``grid`` would not fit in memory.
+
+    Raises:
+        ConfigError: the estimate exceeds the available memory; names the size.
+    """
+    need = estimated_bytes(grid, n_actions)
+    avail = available_memory_bytes() if available is None else available
+    if avail is not None and need > avail:
+        nx, ny, nz = grid.shape
+        raise ConfigError(
+            f"grid {nx}x{ny}x{nz} ({grid.n_states:,} cells): learning needs about "
+            f"{need / 1e9:,.1f} GB, {avail / 1e9:.1f} GB of memory available; use a coarser grid"
+        )
 
 
 def discretise(mdp: GridMDP, positions_mm: ArrayLike) -> IntArray:

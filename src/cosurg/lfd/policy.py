@@ -1,8 +1,10 @@
 """A learned policy on disk: the directory that ``cosurg learn`` writes per algorithm.
 
 Files: ``reward.npy`` (the learned reward g, shape ``grid.shape``), ``q.npy``
-(S, A), ``history.csv``, ``learned_path.csv`` and ``policy.json`` (grid,
-connectivity, start and target states). ``cosurg plan --policy DIR`` reads it.
+(S, A), ``history.csv``, ``learned_path.csv``, ``policy.json`` (grid,
+connectivity, start and target states) and ``demonstrations.npz`` (the
+demonstrations learnt from, arrays ``d0``, ``d1``, ...; the planner fits the
+path to them where the policy follows them). ``cosurg plan --policy DIR`` reads it.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +37,7 @@ class LearnedPolicy:
     target_state: int
     algo: str
     estimator: str
+    demos_mm: tuple[NDArray[np.float64], ...] = ()  # (N_i, 3) each [mm]
 
     def mdp(self) -> GridMDP:
         return GridMDP(self.grid, self.connectivity)
@@ -46,6 +50,9 @@ class LearnedPolicy:
         np.save(d / "q.npy", np.asarray(self.q))
         if history is not None:
             history.to_csv(d / "history.csv")
+        if self.demos_mm:
+            arrays: dict[str, Any] = {f"d{i}": p for i, p in enumerate(self.demos_mm)}
+            np.savez(d / "demonstrations.npz", **arrays)
         meta = {
             "format": FORMAT,
             "algo": self.algo,
@@ -90,6 +97,11 @@ class LearnedPolicy:
             )
             reward = np.load(d / "reward.npy").ravel()
             q = np.load(d / "q.npy")
+            demos: tuple[NDArray[np.float64], ...] = ()
+            if (d / "demonstrations.npz").is_file():
+                with np.load(d / "demonstrations.npz", allow_pickle=False) as z:
+                    keys = sorted(z.files, key=lambda k: int(k[1:]))
+                    demos = tuple(np.asarray(z[k], dtype=np.float64) for k in keys)
         except (OSError, ValueError, KeyError) as exc:
             raise DataError(f"{d}: unreadable policy ({exc})") from None
         pol = cls(
@@ -101,6 +113,7 @@ class LearnedPolicy:
             int(meta["target_state"]),
             str(meta["algo"]),
             str(meta["estimator"]),
+            demos,
         )
         n_a = len(pol.mdp().actions)
         if reward.shape != (grid.n_states,) or q.shape != (grid.n_states, n_a):
@@ -110,4 +123,10 @@ class LearnedPolicy:
             )
         if not np.all(np.isfinite(q)):
             raise DataError(f"{d / 'q.npy'}: contains non-finite values")
+        for i, p in enumerate(demos):
+            if p.ndim != 2 or p.shape[1] != 3 or len(p) < 2 or not np.all(np.isfinite(p)):
+                raise DataError(
+                    f"{d / 'demonstrations.npz'}: d{i} has shape {p.shape}; "
+                    "expected (N, 3) finite positions, N >= 2"
+                )
         return pol

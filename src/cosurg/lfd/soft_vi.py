@@ -47,9 +47,9 @@ def soft_value_iteration(
     action-count matrix M and the global shift ``c = max V``: one sparse
     mat-vec (S*A non-zeros) instead of an (S, A) gather, max, exp and sum
     (measured on 22^3 x 26: 0.15 ms against 1.4 ms a sweep). The shift keeps it
-    stable while V spans less than about 700 nats; a sweep where some state's
-    sum underflows falls back to the per-state max shift, which is stable for
-    any range. It runs in float64: the shifted exponentials span e^-320 on the
+    stable while V spans less than about 700 nats; rows whose sum underflows are
+    summed again in bands of 600 nats (:func:`_logsumexp_banded`), which is
+    stable for any range. It runs in float64: the shifted exponentials span e^-320 on the
     22^3 grid, below float32's smallest normal number (e^-87).
 
     Args:
@@ -68,12 +68,7 @@ def soft_value_iteration(
     v[target] = r[target]
     n = 0
     for n in range(1, max_iters + 1):  # noqa: B007
-        c = float(v.max())
-        y = m @ np.exp(gamma * (v - c))
-        if np.all(y > 1e-280):
-            v_new = r + np.log(y) + gamma * c
-        else:
-            v_new = r + _logsumexp_rows(gamma * v[next_state])
+        v_new = r + _logsumexp_banded(m, gamma * v, next_state)
         v_new[target] = r[target]
         delta = float(np.max(np.abs(v_new - v)))
         v = v_new
@@ -82,6 +77,39 @@ def soft_value_iteration(
     q = r[:, None] + gamma * v[next_state]
     q[target] = r[target]
     return q, v, n
+
+
+_BAND_NATS = 600.0  # a band's exponentials span e^-600 .. e^+700: no overflow, no underflow
+
+
+def _logsumexp_banded(
+    m: sp.csr_matrix, x: NDArray[np.float64], next_state: IntArray
+) -> NDArray[np.float64]:
+    """log(M @ exp(x)) per row, stable for any range of x, in a few sparse mat-vecs.
+
+    A row whose sum underflows with the shift ``c = max x`` is summed again with the
+    shift ``c - 600``, then ``c - 1200`` and so on. A row that underflowed at one band
+    has every term below ``e^-600`` of the previous shift, so at the next band its
+    terms are below ``e^+700`` and nothing overflows (the exponent is capped there
+    for the rows already done). With rewards of -100 nats a cell the values span
+    thousands of nats; one band per 600 nats keeps this at a few mat-vecs a sweep
+    instead of the (S, A) gather of :func:`_logsumexp_rows` (10x slower at 22^3).
+    """
+    c = float(x.max())
+    y = m @ np.exp(x - c)
+    good = y > 1e-280
+    out = np.log(np.where(good, y, 1.0)) + c
+    for k in range(1, 64):
+        if good.all():
+            return out
+        ck = c - _BAND_NATS * k
+        yk = m @ np.exp(np.minimum(x - ck, 700.0))
+        new = ~good & (yk > 1e-280)
+        out[new] = np.log(yk[new]) + ck
+        good |= new
+    rest = np.flatnonzero(~good)  # values below e^-38000: cannot happen with finite rewards
+    out[rest] = _logsumexp_rows(x[next_state[rest]])
+    return out
 
 
 def _logsumexp_rows(x: NDArray[np.float64]) -> NDArray[np.float64]:

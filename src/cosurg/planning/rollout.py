@@ -10,6 +10,14 @@ centres in mm. Two choices here are our own:
   starts where the tool is and ends on the target, and the ends do not jog to
   the cell centres. If the start already lies in the target cell, the path is
   the two points [start, target], and ``states`` repeats that cell.
+* Where the rollout follows a demonstration the policy was learnt from (a cell
+  of the rollout is a cell the demonstration passes through, in order), the cell
+  centres are replaced by the demonstration's own positions in those cells,
+  averaged over 1 mm of arc length (:func:`fit_to_demonstrations`). The grid
+  then decides the route, and the demonstration the geometry within a cell: the
+  planned path lies within a few hundredths of a mm of the demonstration where
+  the policy reproduces it (at 22^3 the cell centres alone lie 1-1.3 mm off on
+  average). Cells the demonstration never visited keep their centres.
 * A policy that fails to reach the target is not an error. The rollout stops
   when the greedy policy would revisit a state, or after ``max_steps`` moves.
   It returns ``reached=False``, and ``path_mm`` then ends at the last centre
@@ -18,6 +26,7 @@ centres in mm. Two choices here are our own:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -130,18 +139,116 @@ def plan_path(
     *,
     spacing_mm: float = DEFAULT_SPACING_MM,
     max_steps: int | None = None,
+    fit_demonstrations: bool = True,
 ) -> PlannedPath:
     """Roll out the policy and smooth the result (Sec. II-B).
 
     Arguments as :func:`rollout_policy`, plus the spacing of the smoothed path
     [mm] (:func:`~cosurg.planning.smooth_path`). A rollout that stays in its
     start cell gives a one-point smoothed path. Check ``reached``: the path of
-    a policy that fails ends where the policy got stuck.
+    a policy that fails ends where the policy got stuck. With
+    ``fit_demonstrations`` (and ``policy.demos_mm``), the smoothed path follows
+    the demonstration where the rollout does (see the module docstring);
+    ``False`` smooths the cell centres only, as the paper does.
     """
     ro = rollout_policy(policy, start_mm, target_mm, max_steps=max_steps)
     distinct = np.any(ro.path_mm[1:] != ro.path_mm[:1])
-    smooth = smooth_path(ro.path_mm, spacing_mm) if distinct else ro.path_mm[:1].copy()
+    knots = ro.path_mm
+    if distinct and fit_demonstrations and policy.demos_mm:
+        knots = fit_to_demonstrations(policy.grid, ro.states, ro.path_mm, policy.demos_mm)
+    smooth = smooth_path(knots, spacing_mm) if distinct else ro.path_mm[:1].copy()
     return PlannedPath(raw_mm=ro.path_mm, smooth_mm=smooth, states=ro.states, reached=ro.reached)
+
+
+KNOT_SPACING_MM = 1.0
+"""Arc length over which demonstration samples are averaged into one knot [mm]."""
+
+
+def fit_to_demonstrations(
+    grid: Grid,
+    states: ArrayLike,
+    path_mm: ArrayLike,
+    demos_mm: Sequence[ArrayLike],
+    knot_spacing_mm: float = KNOT_SPACING_MM,
+) -> FloatArray:
+    """Knots of the planned path: the demonstration where the rollout follows it.
+
+    Walks the rollout's cells in order. A cell that the demonstration enters after
+    the previous matched one contributes the demonstration's samples in it, and
+    the samples between two consecutive matched cells when they all lie next to
+    one of the two (a corner the 26-neighbour move cuts; not a loop the rollout
+    skipped). Other cells contribute their centre. Runs of samples are averaged
+    per ``knot_spacing_mm`` of arc length, which removes tremor below that scale.
+    Of several demonstrations, the one that matches most rollout cells is used.
+
+    Args:
+        grid: the policy's grid.
+        states: (K,) rollout states.
+        path_mm: (K, 3) rollout path [mm] (cell centres, exact ends).
+        demos_mm: (N_i, 3) demonstrations [mm].
+    Returns:
+        (M, 3) knots [mm], starting and ending with ``path_mm``'s ends.
+    """
+    st = np.asarray(states, dtype=np.int64)
+    path = np.asarray(path_mm, dtype=np.float64)
+    best: tuple[int, list[FloatArray]] | None = None
+    for demo in demos_mm:
+        d = np.asarray(demo, dtype=np.float64)
+        n_matched, pieces = _fit_one(grid, st, path, d, knot_spacing_mm)
+        if best is None or n_matched > best[0]:
+            best = (n_matched, pieces)
+    assert best is not None
+    knots = np.vstack([path[:1], *best[1], path[-1:]])
+    return knots
+
+
+def _fit_one(
+    grid: Grid, st: IntArray, path: FloatArray, demo: FloatArray, knot_mm: float
+) -> tuple[int, list[FloatArray]]:
+    cells = grid.state_of(demo)
+    ijk_demo = grid.unravel(cells)
+    ijk_path = grid.unravel(st)
+    # Runs of consecutive samples in one cell: (cell, first, last) in demo order.
+    cut = np.flatnonzero(np.diff(cells)) + 1
+    run_lo = np.r_[0, cut]
+    run_hi = np.r_[cut, len(cells)] - 1
+    run_cell = cells[run_lo]
+    run_index = np.arange(len(run_lo))
+    pieces: list[FloatArray] = []
+    # cursor: first run a match may use; prev: (rollout index, last sample) of the last match
+    cursor, prev, n_matched = 0, None, 0
+    for k in range(1, len(st) - 1):  # the ends are the exact start and target
+        hit = np.flatnonzero((run_cell == st[k]) & (run_index >= cursor))
+        if hit.size == 0:
+            pieces.append(path[k : k + 1])
+            prev = None
+            continue
+        r = int(hit[0])
+        lo, hi = int(run_lo[r]), int(run_hi[r])
+        if prev is not None and prev[0] == k - 1 and lo > prev[1] + 1:
+            gap = ijk_demo[prev[1] + 1 : lo]
+            near = np.minimum(
+                np.abs(gap - ijk_path[k - 1]).max(axis=1), np.abs(gap - ijk_path[k]).max(axis=1)
+            )
+            if np.all(near <= 1):
+                lo = prev[1] + 1
+        pieces.append(_binned(demo[lo : hi + 1], knot_mm))
+        cursor, prev = r + 1, (k, hi)
+        n_matched += 1
+    return n_matched, pieces
+
+
+def _binned(p: FloatArray, knot_mm: float) -> FloatArray:
+    """Mean position per ``knot_mm`` of arc length of a run of samples (M, 3)."""
+    if len(p) < 2:
+        return p
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    n = max(1, int(np.ceil(s[-1] / knot_mm)))
+    b = np.minimum((s / max(s[-1], 1e-12) * n).astype(np.int64), n - 1)
+    counts = np.bincount(b, minlength=n)
+    keep = counts > 0
+    sums = np.stack([np.bincount(b, weights=p[:, i], minlength=n) for i in range(3)], axis=1)
+    return sums[keep] / counts[keep, None]
 
 
 class DemoPlan(NamedTuple):
@@ -175,10 +282,16 @@ def plan_from_demonstration(
         spacing_mm: point spacing of the smoothed path [mm].
 
     Raises:
-        DataError: the greedy path does not reach the demonstration's target, so
-            there is no path for the autonomy to follow.
+        DataError: the greedy path does not reach the demonstration's target, or
+            learning failed (:attr:`cosurg.lfd.IRLSummary.ok`: demo match below
+            0.9 or a mean reproduction error above 1 mm), so there is no path the
+            autonomy should follow. The summary of the returned ``learned``
+            carries the reproduction error.
     """
+    from dataclasses import replace
+
     from cosurg.lfd import IRLConfig, learn
+    from cosurg.lfd.evaluate import reproduction_error
 
     p = as_points_mm(positions_mm, f"{name} positions", distinct=True)
     cfg = irl_config if irl_config is not None else IRLConfig()
@@ -189,4 +302,10 @@ def plan_from_demonstration(
             f"{name}: the learned {algo} IRL policy does not reach the target "
             f"(irl.iterations = {cfg.iterations}); cannot plan a path for the autonomy"
         )
-    return DemoPlan(done, plan)
+    summary = done.summary.with_reproduction(*reproduction_error(plan.smooth_mm, p))
+    if not summary.ok:
+        raise DataError(
+            f"{name}: learning failed ({'; '.join(summary.problems())}); "
+            "cannot use this path for the autonomy"
+        )
+    return DemoPlan(replace(done, summary=summary), plan)

@@ -1,0 +1,123 @@
+"""Issue 10: LfD reproduces the demonstrated route, whatever its shape.
+
+Generated demonstrations (:mod:`cosurg.demos.shapes`) with length/distance ratios
+up to 6: both algorithms, defaults only, must reach the target, visit >= 95 % of
+the demonstrated cells, and give a smoothed planned path within 0.3 mm (mean) and
+0.8 mm (max) of the demonstration. A few representative shapes run in the normal
+suite; every family runs in the slow one.
+"""
+
+import numpy as np
+import pytest
+
+from cosurg.demos import load_bundled
+from cosurg.demos.shapes import FAMILIES, family, helix, ratio, spiral, uturn
+from cosurg.errors import ConfigError, DataError
+from cosurg.lfd import GridMDP, IRLConfig, discretise, learn, learn_joint, reproduction_error
+from cosurg.lfd.irl import detour_need, resolve_reward_scale
+from cosurg.lfd.mdp import check_memory, estimated_bytes
+from cosurg.planning import plan_path
+from cosurg.workspace import Grid
+
+
+def _check_route(positions, algo, name=""):
+    done = learn(positions, algo)
+    s = done.summary
+    plan = plan_path(done.policy, positions[0], positions[-1])
+    mean, mx = reproduction_error(plan.smooth_mm, positions)
+    assert s.reached_target and plan.reached, f"{name} {algo}: target not reached"
+    assert s.demo_match >= 0.95, f"{name} {algo}: demo_match {s.demo_match:.2f}"
+    assert mean <= 0.3 and mx <= 0.8, f"{name} {algo}: reproduction {mean:.2f}/{mx:.2f} mm"
+    return done, mean, mx
+
+
+@pytest.mark.parametrize("algo", ["deep", "linear"])
+@pytest.mark.parametrize("shape", ["helix1", "uturn40"])
+def test_detours_are_reproduced_under_the_defaults(shape, algo):
+    d = {"helix1": lambda: helix(1.0), "uturn40": lambda: uturn(40.0)}[shape]()
+    assert ratio(d) > 5.5  # the shape is the detour the issue is about
+    _check_route(d.positions, algo)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["deep", "linear"])
+@pytest.mark.parametrize("fam", FAMILIES)
+def test_every_generated_family_up_to_ratio_6(fam, algo):
+    for name, d in family(fam).items():
+        if ratio(d) > 6.0:
+            continue
+        _check_route(d.positions, algo, name)
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_bundled_paths_are_reproduced_below_a_third_of_a_mm(n):
+    d = load_bundled(n)
+    _, mean, mx = _check_route(d.positions, "deep")
+    # The cell centres alone lie about 1 mm off (issue 10: 1.05-1.25 mm at 22^3).
+    plain = plan_path(
+        learn(d.positions, "linear").policy, d.start, d.target, fit_demonstrations=False
+    )
+    assert reproduction_error(plain.smooth_mm, d.positions)[0] > 3 * mean
+
+
+def test_paper_settings_keep_the_old_formulation():
+    # Fixed beta = 5 cannot pay for the U-turn's detour: the shortcut wins (issue 10).
+    d = uturn(40.0)
+    s = learn(d.positions, "linear", IRLConfig.paper()).summary
+    assert s.reached_target and s.demo_match < 0.5 and s.reward_scale == 5.0
+
+
+def test_auto_reward_scale_by_hand():
+    mdp = GridMDP(Grid(shape=(10, 10, 10)))
+    g = mdp.grid
+    # A U on the grid: 8 cells out along x, up 3 in y, 8 back. Cells 0 and the last
+    # are 3 moves apart and 18 apart along the path: need = (18 - 3) / (2 * 2).
+    out = [(i, 0, 0) for i in range(8)]
+    up = [(7, j, 0) for j in (1, 2)]
+    back = [(i, 3, 0) for i in range(7, -1, -1)]
+    states = g.ravel(np.array(out + up + back))
+    assert len(states) == 18
+    need = detour_need(mdp, states)
+    # every pair (i, j) with d >= 2: the ends give (17 - 3) / 4 = 3.5, the largest
+    assert need == pytest.approx(3.5)
+    beta = resolve_reward_scale(mdp, [states], IRLConfig())
+    assert beta == pytest.approx(2.0 * (np.log(26) + 1.0) * 3.5)
+    straight = g.ravel(np.array([(i, 0, 0) for i in range(10)]))
+    assert detour_need(mdp, straight) == 0.0
+    assert resolve_reward_scale(mdp, [straight], IRLConfig()) == 5.0
+    assert resolve_reward_scale(mdp, [states], IRLConfig(reward_scale=7.0)) == 7.0
+
+
+def test_joint_learning_and_disagreeing_ends():
+    a = helix(1.0).positions
+    b = a.copy()
+    b[:300] += np.linspace([0.0, 5.0, 0.0], [0.0, 0.0, 0.0], 300)  # another start
+    b[-1] += [1.0, 0.0, 0.0]
+    done = learn_joint([a, b], "linear")
+    assert len(done.per_demo) == 2 and len(done.demos_mm) == 2
+    target = (a[-1] + b[-1]) / 2
+    np.testing.assert_allclose(done.demos_mm[0][-1], target)
+    np.testing.assert_allclose(done.demos_mm[1][-1], target)
+    for s in done.per_demo:
+        assert s.reached_target and s.demo_match >= 0.9
+    assert done.summary.demo_match == min(s.demo_match for s in done.per_demo)
+    far = a.copy()
+    far[-1] += [0.0, 0.0, 15.0]
+    with pytest.raises(DataError, match="second"):
+        learn_joint([a, far], "linear", names=["first", "second"])
+
+
+def test_memory_estimate_is_checked_before_allocating():
+    g = Grid(shape=(96, 96, 96))
+    assert estimated_bytes(g, 26) == 96**3 * (26 * 80 + 16 * 4 * 8 + 80)
+    with pytest.raises(ConfigError, match=r"grid 96x96x96 \(884,736 cells\).*GB"):
+        check_memory(g, 26, available=10**9)
+    check_memory(g, 26, available=10**10)
+    with pytest.raises(ConfigError, match="100000x100000x100000"):
+        GridMDP(Grid(shape=(100000, 100000, 100000)))
+
+
+def test_spiral_with_a_tight_inner_turn_is_a_known_limit():
+    # Its inner turns are 3.4 cells apart across a 60-cell loop: beta ~ 90 (see lfd.irl).
+    st = discretise(GridMDP(), spiral(1.5).positions)
+    assert resolve_reward_scale(GridMDP(), [st], IRLConfig()) > 60

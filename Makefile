@@ -3,7 +3,7 @@ PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint bench clean ros
+.PHONY: demo test lint bench clean ros chromium
 
 $(BIN)/python:
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (cosurg needs Python >= 3.11); set PYTHON=..." >&2; exit 2; }
@@ -40,7 +40,12 @@ $(VENV)/ros2/.installed: pyproject.toml | $(BIN)/python
 	$(VENV)/ros2/bin/python -m pip install --quiet -e '.[ros2]'
 	@touch $@
 
-test: $(VENV)/.installed-dev ros
+# Debian's Chromium for the browser tests (playwright drives it; never `playwright install`).
+chromium:
+	@test -x /usr/bin/chromium || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; }
+
+test: $(VENV)/.installed-dev ros chromium
 	$(BIN)/ruff check src tests benchmarks examples scripts
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 -q

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cosurg.errors import StoreError
+from cosurg.errors import ConfigError, StoreError
 from cosurg.live.viewer import RULE_COLOURS, RULE_NAMES, box_edges, psm_segments
 
 __all__ = ["ReplayViewer", "alpha_colours", "rule_colours", "serve_replay"]
@@ -60,7 +60,12 @@ class ReplayViewer:
     def __init__(
         self, db: str | Path, trial: int | None = None, host: str = "127.0.0.1", port: int = 8080
     ) -> None:
-        import viser
+        try:
+            import viser
+        except ImportError:
+            raise ConfigError(
+                "the page needs viser: pip install 'cosurg[live]' (or make test)"
+            ) from None
 
         from cosurg.study.store import StudyStore
         from cosurg.task.mapping import TaskFrame

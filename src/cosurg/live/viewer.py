@@ -148,7 +148,12 @@ class Viewer:
     ) -> None:
         if not (0.0 < rate_hz <= MAX_RATE_HZ):
             raise ConfigError(f"viewer rate_hz: expected 0 < rate <= 30 Hz, got {rate_hz}")
-        import viser
+        try:
+            import viser
+        except ImportError:
+            raise ConfigError(
+                "the page needs viser: pip install 'cosurg[live]' (or make test)"
+            ) from None
 
         self.frame = frame
         self.workspace = workspace

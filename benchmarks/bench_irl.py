@@ -1,7 +1,19 @@
-"""IRL benchmark: both algorithms x both estimators on the four bundled demonstrations.
+"""IRL benchmark: the bundled demonstrations, time against resolution, shapes before/after.
 
-    python benchmarks/bench_irl.py [--episodes-linear 5000] [--quick]
+    python benchmarks/bench_irl.py [--episodes-linear 5000] [--skip bundled,resolution,shapes]
 
+Section "resolution" (issue 10): exact deep IRL on bundled:1 at 22, 44, 64 and 96
+cells per axis, old formulation (``IRLConfig.paper()``, cell-centre path) against
+the new defaults: wall time, updates, demo match and reproduction error (mean/max
+distance from the smoothed planned path to the demonstration). Above
+``--full-up-to`` cells per axis only ``--probe`` updates run and the whole run is
+extrapolated to ``iterations`` updates (marked ``~``; an upper bound for the new
+method, which stops early). Target: new, 22^3 (the default): <= 2 s.
+
+Section "shapes": the smallest length/distance ratio of a generated shape
+(benchmarks/bench_lfd_shapes.py) at which each algorithm fails, before and after.
+
+Section "bundled":
 Prints, per run: time per iteration (exact) or episode (sampled); the time and
 number of iterations until the greedy path reaches the target and matches at
 least 90 % of the demonstration's cells; the success rate from 200 seeded starts
@@ -13,11 +25,26 @@ sampled convergence within 1000 episodes; paper: 68.9 % (deep), 73.9 % (linear).
 from __future__ import annotations
 
 import argparse
+import time
+from dataclasses import replace
 
 import numpy as np
 
+from bench_lfd_shapes import METHODS, all_demos, run, smallest_failing
 from cosurg.demos import N_BUNDLED, load_bundled
-from cosurg.lfd import GridMDP, IRLConfig, IRLHistory, discretise, evaluate_policy, make_irl
+from cosurg.lfd import (
+    GridMDP,
+    IRLConfig,
+    IRLHistory,
+    discretise,
+    evaluate_policy,
+    learn,
+    make_irl,
+    reproduction_error,
+)
+from cosurg.lfd.mdp import estimated_bytes
+from cosurg.planning import plan_path
+from cosurg.workspace import Grid
 
 
 def first_good(h: IRLHistory) -> tuple[int, float]:
@@ -26,12 +53,76 @@ def first_good(h: IRLHistory) -> tuple[int, float]:
     return (int(h.episode[ok[0]]), float(h.elapsed_s[ok[0]])) if ok.size else (-1, float("nan"))
 
 
+def resolution(full_up_to: int, probe: int) -> None:
+    demo = load_bundled(1)
+    print("exact deep IRL on bundled:1 against resolution (~: extrapolated from probe updates)")
+    print(
+        f"{'cells':>6} {'method':>6} {'memory':>8} {'updates':>7} {'per upd':>9} {'whole':>9} "
+        f"{'match':>6} {'repro mean/max mm':>18}"
+    )
+    for n in (22, 44, 64, 96):
+        grid = Grid(shape=(n, n, n))
+        t0 = time.perf_counter()
+        mdp = GridMDP(grid)
+        build_s = time.perf_counter() - t0
+        for method, (cfg, fit) in METHODS.items():
+            full = n <= full_up_to
+            run_cfg = cfg if full else replace(cfg, iterations=probe, patience=0)
+            done = learn(demo.positions, "deep", run_cfg, mdp=mdp)
+            res = done.result
+            per = res.wall_s / len(res.history)
+            if full:
+                whole = f"{res.wall_s + build_s:8.2f}s"
+                plan = plan_path(done.policy, demo.start, demo.target, fit_demonstrations=fit)
+                m, x = reproduction_error(plan.smooth_mm, demo.positions)
+                quality = f"{done.summary.demo_match:>6.2f} {m:>8.3f} / {x:5.3f}"
+                updates = f"{len(res.history):>7}"
+            else:
+                # Old: a fixed 40 updates. New: at most `iterations` (early stop).
+                est = cfg.iterations
+                whole = f"~{per * est + build_s:7.1f}s"
+                quality = f"{'-':>6} {'-':>18}"
+                updates = f"~{est:>6}"
+            print(
+                f"{n:>4}^3 {method:>6} {estimated_bytes(grid, 26) / 1e6:>6.0f}MB {updates} "
+                f"{1e3 * per:>7.0f}ms {whole} {quality}",
+                flush=True,
+            )
+    print()
+
+
+def shapes() -> None:
+    print("generated shapes: smallest length/distance ratio that fails (match >= 0.95, reached,")
+    print("repro mean <= 0.3 mm, max <= 0.8 mm); inf: none failed up to ratio 7.6")
+    rows = [run(d, algo, m) for d in all_demos() for algo in ("deep", "linear") for m in METHODS]
+    table = smallest_failing(rows)
+    for algo in ("deep", "linear"):
+        before, after = table[(algo, "old")], table[(algo, "new")]
+        n_fail = sum(1 for r in rows if r.algo == algo and r.method == "new" and not r.ok)
+        print(f"  {algo:>6}: before {before:.2f}, after {after:.2f} ({n_fail} shapes fail after)")
+    for r in rows:
+        if r.method == "new" and not r.ok:
+            print(f"    fails after: {r.name} (ratio {r.ratio:.2f}) {r.algo}: match {r.match:.2f}, "
+                  f"repro {r.mean_mm:.2f}/{r.max_mm:.2f} mm")  # fmt: skip
+    print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes-deep", type=int, default=1000)
     ap.add_argument("--episodes-linear", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--skip", default="", help="comma-separated sections to skip")
+    ap.add_argument("--full-up-to", type=int, default=44, help="largest fully run resolution")
+    ap.add_argument("--probe", type=int, default=3, help="updates timed above --full-up-to")
     args = ap.parse_args()
+    skip = set(args.skip.split(",")) - {""}
+    if "resolution" not in skip:
+        resolution(args.full_up_to, args.probe)
+    if "shapes" not in skip:
+        shapes()
+    if "bundled" in skip:
+        return
     mdp = GridMDP()
     print(
         f"{'run':<16} {'demo':>4} {'per it':>10} {'whole':>8} {'to 90%':>14} "

@@ -14,9 +14,47 @@ cost: the reward used by the MDP is ``r = beta * g - c`` with
 at least ``margin`` nats. This is the one option of the four that makes the soft
 values finite for *every* parameter value at gamma = 1, without a horizon that
 would cut long demonstrations or a goal reward that would need tuning against
-the path length. The scale ``beta`` (default 5) only widens the range the reward
-can express: with beta = 1 a shortcut through 16 undemonstrated cells costs less
-than a 30-cell demonstrated detour, and no reward in range could prefer it.
+the path length.
+
+Detours: the reward scale from the demonstration. A demonstrated cell costs at
+best ``kappa = log|A| + margin`` nats a step, an undemonstrated one
+``kappa + 2 beta``. A route that is longer than the straight line (a helix, a
+U-turn, an S) passes cells i and j that are ``d`` moves apart but ``j - i`` cells
+apart along it; the shortcut between them is cheaper than the demonstration
+unless ``beta > kappa (j - i - d) / (2 (d - 1))``. With a fixed beta = 5 every
+route with a length/distance ratio above ~2.5 was cut (measured: demo match
+0.05-0.3 on helices of 1-2 turns, U-turns, spirals). ``reward_scale="auto"`` (the
+default) takes ``beta = max(5, 2 kappa max_ij(...))`` from the demonstration
+(:func:`resolve_reward_scale`; factor 1 failed on 4 of 6 detours, the soft-optimal
+agent also gains the entropy of the wide shortcut; 1.5 passed all). Straight-ish
+demonstrations (the bundled ones) keep beta = 5.
+
+Deep IRL on detours: the length of E[mu]. On a detour the demonstration is
+longer than the soft-optimal paths, so ``sum(mu_D - E[mu]) > 0``: that component
+of the gradient moves every reward up together, and the net's tanh saturates at
+g = +1 everywhere within ~10 updates, after which nothing is learnt (measured on
+a U-turn: every reward 1.0, match 0.09, for any beta). The sum is the path-length
+feature, which the step cost already fixes, so the exact deep run scales E[mu] to
+the demonstration's length before the gradient (``match_length``; the sampled
+estimator compares distributions for the same reason). The linear baseline keeps
+Ziebart's unscaled gradient: its clipped table cannot saturate that way, and it
+stays the paper's comparison; both share the step cost and the automatic beta.
+
+Exact runs stop early when the greedy path has been the same, reached the target
+and matched ``stop_match`` of the demonstrated cells for ``patience`` updates.
+:meth:`IRLConfig.paper` is the earlier formulation (beta = 5, 40 updates, Adam
+0.05, no early stop, no scaling) that the paper's rows are measured with.
+
+Failure modes left. (1) Parts of a route that come within one cell of each other
+(``d = 1`` with ``j - i > 1``): no beta helps, the greedy path jumps across; at
+22^3 keep non-adjacent parts of a demonstration > 2 cells (~9 mm) apart or use a
+finer ``--grid``. Self-crossing loops are cut by :func:`~cosurg.lfd.mdp.discretise`
+for the same reason: a state is a cell, so a policy cannot pass one twice.
+(2) A long loop whose ends are close (a spiral's inner turns 3-4 cells apart
+across 60 cells) needs beta ~ 90; linear learns it, deep does not within the
+default updates. (3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) that
+disagree in their route: the mean visitation is learnt, and the greedy path
+follows one of them or neither.
 """
 
 from __future__ import annotations
@@ -70,6 +108,8 @@ class IRLConfig:
             the target and matched at least ``stop_match`` of the demonstrated cells
             for this many updates in a row; 0 runs all ``iterations``.
         stop_match: see ``patience``.
+        match_length: deep, ``exact``: scale E[mu] to the demonstration's length
+            before the gradient (see the module docstring); linear never does.
         step_margin: margin of the step cost [nats], see the module docstring.
         gamma: discount of the soft value iteration (``exact``).
         rollout_steps: step limit of greedy rollouts [moves].
@@ -85,6 +125,7 @@ class IRLConfig:
     detour_safety: float = 2.0
     patience: int = 5
     stop_match: float = 0.95
+    match_length: bool = True
     step_margin: float = 1.0
     gamma: float = 1.0
     rollout_steps: int = 200
@@ -115,9 +156,16 @@ class IRLConfig:
 
     @classmethod
     def paper(cls, **changes: object) -> IRLConfig:
-        """The settings of the paper's rows (Fig. 6, Sec. V-A success rates) as first
-        measured here: fixed beta = 5, 40 iterations, Adam step 0.05 (with the 22^3 grid)."""
-        base = cls(reward_scale=AUTO_MIN_SCALE, iterations=40, learning_rate=0.05, patience=0)
+        """The formulation of the paper's rows (Fig. 6, Sec. V-A success rates) as first
+        measured here: fixed beta = 5, 40 iterations, Adam step 0.05, no early stop,
+        Ziebart's unscaled gradient for both algorithms (use with the 22^3 grid)."""
+        base = cls(
+            reward_scale=AUTO_MIN_SCALE,
+            iterations=40,
+            learning_rate=0.05,
+            patience=0,
+            match_length=False,
+        )
         return replace(base, **changes)  # type: ignore[arg-type]
 
 
@@ -200,7 +248,7 @@ class _NetReward(_RewardModel):
 
 class _MaxEntBase:
     algo: Algo
-    match_length: bool = False  # exact estimator: E[mu] scaled to the demo's length
+    scales_visitation: bool = False  # may scale E[mu] to the demo's length (exact)
 
     def __init__(self, mdp: GridMDP, config: IRLConfig | None = None, seed: int = 0):
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -276,7 +324,7 @@ class _MaxEntBase:
             for it in range(1, cfg.iterations + 1):
                 q, v = solve(v)
                 mu, _ = solver.visitation(soft_policy(q, v), d0, target)
-                if self.match_length:
+                if self.scales_visitation and cfg.match_length:
                     # The net's output is a tanh: a gradient whose sum is not zero
                     # (the demonstration is longer than the soft-optimal paths, as on
                     # every detour) moves all rewards together, and g saturates at +1
@@ -410,7 +458,7 @@ class DeepMaxEntIRL(_MaxEntBase):
     """MaxEnt Deep IRL (Wulfmeier et al. 2016): r = g(f, theta), the 16-8-1 net of eq. (1)."""
 
     algo: Algo = "deep"
-    match_length = True
+    scales_visitation = True
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
         return _NetReward(

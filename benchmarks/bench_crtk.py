@@ -35,9 +35,22 @@ def bench(ros: int, rate_hz: float, seconds: float) -> str:
     from cosurg.robot.crtk.convert import pose_to_wire
 
     ns = f"PSMB{int(rate_hz)}"
-    srv = subprocess.Popen([sys.executable, "-m", "cosurg.robot.crtk.server", "--ros", str(ros),
-                            "--namespace", ns, "--rate-hz", str(rate_hz), "--enabled"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    srv = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cosurg.robot.crtk.server",
+            "--ros",
+            str(ros),
+            "--namespace",
+            ns,
+            "--rate-hz",
+            str(rate_hz),
+            "--enabled",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         if ros == 1:
             from cosurg.robot.crtk.ros1 import Ros1Transport as T
@@ -82,8 +95,10 @@ def bench(ros: int, rate_hz: float, seconds: float) -> str:
     if len(got) == 0:
         return f"ROS {ros} {rate_hz:6.0f} Hz: no command came back"
     p50, p99 = np.percentile(got, [50, 99])
-    return (f"ROS {ros} {rate_hz:6.0f} Hz: servo_cp -> measured_cp p50 {p50:6.2f} ms, "
-            f"p99 {p99:6.2f} ms ({len(got)}/{n} commands seen; the rest were overtaken)")
+    return (
+        f"ROS {ros} {rate_hz:6.0f} Hz: servo_cp -> measured_cp p50 {p50:6.2f} ms, "
+        f"p99 {p99:6.2f} ms ({len(got)}/{n} commands seen; the rest were overtaken)"
+    )
 
 
 def run_ros1() -> None:
@@ -93,8 +108,9 @@ def run_ros1() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    os.environ.update(ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1",
-                      ROS_HOSTNAME="127.0.0.1")
+    os.environ.update(
+        ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_IP="127.0.0.1", ROS_HOSTNAME="127.0.0.1"
+    )
     master = rosmaster.master.Master(port)
     master.start()
     try:
@@ -121,9 +137,12 @@ def main() -> int:
             return 0
         env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "_ROS_"))}
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        res = subprocess.run(["unshare", "-n", "sh", "-c",
-                              f'ip link set lo up && exec "{py}" "{__file__}" --ros 2'],
-                             env=env, text=True, capture_output=True)
+        res = subprocess.run(
+            ["unshare", "-n", "sh", "-c", f'ip link set lo up && exec "{py}" "{__file__}" --ros 2'],
+            env=env,
+            text=True,
+            capture_output=True,
+        )
         print(res.stdout.strip() or f"ROS 2: failed: {res.stderr.strip()[-500:]}")
     return 0
 

@@ -20,9 +20,12 @@ KIN = PSMKinematics()
 
 def main() -> int:
     ns = "PSM2"
-    srv = subprocess.Popen([sys.executable, "-m", "cosurg.robot.crtk.server", "--ros", "2",
-                            "--namespace", ns], stdout=subprocess.PIPE,
-                           stderr=subprocess.STDOUT, text=True)
+    srv = subprocess.Popen(
+        [sys.executable, "-m", "cosurg.robot.crtk.server", "--ros", "2", "--namespace", ns],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         robot = make_robot("crtk-ros2", namespace=ns, enable=True, connect_timeout_s=30)
         local = make_robot("kinematic")
@@ -42,8 +45,9 @@ def main() -> int:
             local.servo_cp(T)
             robot.step(0.01)
             local.step(0.01)
-            gap = max(gap, float(np.linalg.norm(robot.measured_cp()[:3, 3]
-                                                - local.measured_cp()[:3, 3])))
+            gap = max(
+                gap, float(np.linalg.norm(robot.measured_cp()[:3, 3] - local.measured_cp()[:3, 3]))
+            )
         wall = time.monotonic() - t0
         holds = robot.holds
         for _ in range(50):  # then both settle at the last pose
@@ -52,8 +56,18 @@ def main() -> int:
         end_gap = float(np.linalg.norm(robot.measured_cp()[:3, 3] - local.measured_cp()[:3, 3]))
         stats = {"holds": holds, "rejected": robot.rejected}
         check_robot(robot)
-        print(json.dumps({"gap_m": gap, "end_gap_m": end_gap, "step_m": speed * 0.01,
-                          "wall_s": wall, "check_robot": True, **stats}))
+        print(
+            json.dumps(
+                {
+                    "gap_m": gap,
+                    "end_gap_m": end_gap,
+                    "step_m": speed * 0.01,
+                    "wall_s": wall,
+                    "check_robot": True,
+                    **stats,
+                }
+            )
+        )
         return 0
     finally:
         srv.terminate()

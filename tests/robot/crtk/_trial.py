@@ -29,8 +29,13 @@ def trial_error(backend: str) -> dict:
     stats = {k: getattr(robot, k) for k in ("holds", "rejected") if hasattr(robot, k)}
     robot.close()
     if os.environ.get("COSURG_TRIAL_DUMP"):
-        np.savez(os.environ["COSURG_TRIAL_DUMP"] + backend, measured=rec.measured,
-                 commanded=rec.commanded, hand=rec.hand, q=rec.q)
+        np.savez(
+            os.environ["COSURG_TRIAL_DUMP"] + backend,
+            measured=rec.measured,
+            commanded=rec.commanded,
+            hand=rec.hand,
+            q=rec.q,
+        )
     err = integrated_path_error(rec.measured, rec.t + rec.period_s, reference)
     return {"time_mm_s": err.time_mm_s, "n": len(rec.t), "success": rec.success, **stats}
 

@@ -51,9 +51,21 @@ class Served:
     def __init__(self, namespace: str, *args: str) -> None:
         self.namespace = namespace
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cosurg.robot.crtk.server", "--ros", "1",
-             "--namespace", namespace, *args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            [
+                sys.executable,
+                "-m",
+                "cosurg.cli",
+                "serve-crtk",
+                "--ros",
+                "1",
+                "--namespace",
+                namespace,
+                *args,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
 
     def kill(self) -> str:
         """Kill the server now (SIGKILL); returns its log."""

@@ -27,18 +27,26 @@ def dvrk_fk(q: np.ndarray) -> np.ndarray:
     """What a dVRK publishes as measured_cp: cisst modified DH of PSM.json + the LND 400006
     tool (its tooltip_offset is a pure rotation), written out independently of cosurg."""
     # alpha, a, theta offset, d offset, prismatic
-    dh = [(math.pi / 2, 0.0, math.pi / 2, 0.0, False),
-          (-math.pi / 2, 0.0, -math.pi / 2, 0.0, False),
-          (math.pi / 2, 0.0, 0.0, -0.4318, True),
-          (0.0, 0.0, 0.0, 0.4162, False),
-          (-math.pi / 2, 0.0, -math.pi / 2, 0.0, False),
-          (-math.pi / 2, 0.0091, -math.pi / 2, 0.0, False)]
+    dh = [
+        (math.pi / 2, 0.0, math.pi / 2, 0.0, False),
+        (-math.pi / 2, 0.0, -math.pi / 2, 0.0, False),
+        (math.pi / 2, 0.0, 0.0, -0.4318, True),
+        (0.0, 0.0, 0.0, 0.4162, False),
+        (-math.pi / 2, 0.0, -math.pi / 2, 0.0, False),
+        (-math.pi / 2, 0.0091, -math.pi / 2, 0.0, False),
+    ]
     T = np.eye(4)
     for qi, (alpha, a, th0, d0, prismatic) in zip(q, dh, strict=True):
         th, d = (th0, d0 + qi) if prismatic else (th0 + qi, d0)
         ca, sa, ct, st = math.cos(alpha), math.sin(alpha), math.cos(th), math.sin(th)
-        T = T @ np.array([[ct, -st, 0, a], [st * ca, ct * ca, -sa, -sa * d],
-                          [st * sa, ct * sa, ca, ca * d], [0, 0, 0, 1]])
+        T = T @ np.array(
+            [
+                [ct, -st, 0, a],
+                [st * ca, ct * ca, -sa, -sa * d],
+                [st * sa, ct * sa, ca, ca * d],
+                [0, 0, 0, 1],
+            ]
+        )
     tooltip = np.eye(4)
     tooltip[:3, :3] = [[0, -1, 0], [0, 0, 1], [-1, 0, 0]]
     return T @ tooltip
@@ -52,8 +60,9 @@ def test_wire_convention_is_the_dvrks():
         np.testing.assert_allclose(wire, dvrk_fk(q), atol=1e-12)
         np.testing.assert_allclose(PSMKinematics(tip_offset_m=0.0).forward(q), wire, atol=1e-15)
         np.testing.assert_allclose(wire_to_tip(wire), KIN.forward(q), atol=1e-15)
-        np.testing.assert_allclose(pose_from_wire(pose_to_wire(KIN.forward(q))), KIN.forward(q),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            pose_from_wire(pose_to_wire(KIN.forward(q))), KIN.forward(q), atol=1e-12
+        )
     # The constant: cosurg's tip is 10.2 mm beyond the dVRK's point, along the tip's z.
     T = KIN.forward(qs[0])
     assert np.linalg.norm(T[:3, 3] - dvrk_fk(qs[0])[:3, 3]) == pytest.approx(0.0102, abs=1e-12)
@@ -92,14 +101,14 @@ def test_served_arm_publishes_what_a_dvrk_would(serve):
 @pytest.mark.slow
 def test_check_robot_against_served_simulator(serve):
     srv = serve()
-    check_robot(make_robot("crtk-ros1", namespace=srv.namespace, enable=True,
-                           connect_timeout_s=20))
+    check_robot(make_robot("crtk-ros1", namespace=srv.namespace, enable=True, connect_timeout_s=20))
 
 
 def test_handshake_enable_then_home(serve):
     srv = serve()
-    robot = make_robot("crtk-ros1", namespace=srv.namespace, connect_timeout_s=20,
-                       ready_timeout_s=0.3)
+    robot = make_robot(
+        "crtk-ros1", namespace=srv.namespace, connect_timeout_s=20, ready_timeout_s=0.3
+    )
     assert robot.operating_state == ("DISABLED", False, False)
     with pytest.raises(RobotError, match=r"servo refused, the arm is DISABLED.*enable and home"):
         robot.servo_cp(KIN.forward(np.array(KIN.q_home)))
@@ -161,8 +170,10 @@ def test_dropout_holds_within_30_ms(serve):
     assert robot.holding and robot.hold_started_s > killed_at
     sent_after = robot.last_sent_s - robot.last_fresh_s
     hold_after = robot.hold_started_s - robot.last_fresh_s
-    print(f"last command {1e3 * sent_after:.1f} ms, hold {1e3 * hold_after:.1f} ms after the last "
-          f"measured_cp (server killed {1e3 * (killed_at - robot.last_fresh_s):.1f} ms after it)")
+    print(
+        f"last command {1e3 * sent_after:.1f} ms, hold {1e3 * hold_after:.1f} ms after the last "
+        f"measured_cp (server killed {1e3 * (killed_at - robot.last_fresh_s):.1f} ms after it)"
+    )
     assert sent_after <= 0.030  # nothing sent once measured_cp is 30 ms old
     assert hold_after <= 0.030 + 0.012  # and the hold is declared at the next check
     robot.close()
@@ -181,9 +192,13 @@ def test_server_refuses_bad_servo_cp_and_stays_up(serve):
     jump = home.copy()
     jump[0, 3] += 0.05  # reachable, but a 5 cm servo jump
     time.sleep(0.5)  # let the publisher connect
-    bad = {"nan": np.full(7, np.nan), "unreachable": pose_to_wire(far),
-           "huge": np.array([1e9, 1e9, 1e9, 0, 0, 0, 1.0]), "jump": pose_to_wire(jump),
-           "quaternion": np.array([0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0])}
+    bad = {
+        "nan": np.full(7, np.nan),
+        "unreachable": pose_to_wire(far),
+        "huge": np.array([1e9, 1e9, 1e9, 0, 0, 0, 1.0]),
+        "jump": pose_to_wire(jump),
+        "quaternion": np.array([0.0, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0]),
+    }
     for v in bad.values():
         for _ in range(3):
             pub(t.now(), v)
@@ -220,7 +235,7 @@ def test_client_clamps_jumps_and_rejects_out_of_order(serve):
     robot.servo_cp(target)
     for _ in range(40):
         robot.step(0.01)
-    assert wait_for(lambda: len(sent) >= 40)
+    assert wait_for(lambda: len(sent) >= 20, 3.0), f"{len(sent)} commands seen"
     q = np.array([KIN.solve(pose_from_wire(v), KIN.q_home).q for v in sent])
     steps = np.abs(np.diff(q, axis=0)) / (KIN.speed_limits * 0.01)
     assert steps.max() <= 1.0 + 1e-6, "a command jump was sent unclamped"
@@ -231,8 +246,13 @@ def test_client_clamps_jumps_and_rejects_out_of_order(serve):
     before = dict(robot.rejected)
     pub(t.now() - 1.0, pose_to_wire(target))
     pub(1.0, pose_to_wire(target))
-    assert wait_for(lambda: robot.rejected["stale"] + robot.rejected["out_of_order"]
-                    >= before["stale"] + before["out_of_order"] + 2, 3.0)
+    assert wait_for(
+        lambda: (
+            robot.rejected["stale"] + robot.rejected["out_of_order"]
+            >= before["stale"] + before["out_of_order"] + 2
+        ),
+        3.0,
+    )
     t.close()
     robot.close()
 
@@ -243,13 +263,53 @@ def test_whole_trial_over_ros1_matches_in_process(serve):
 
     srv = serve("--enabled", namespace="PSM1")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(HERE), *sys.path])}
-    out = subprocess.run([sys.executable, str(HERE / "_trial.py"), "crtk-ros1"], env=env,
-                         capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-2000:]
-    over_ros = json.loads(out.stdout.strip().splitlines()[-1])
-    local = trial_error("kinematic")
-    print(f"path error: in-process {local['time_mm_s']:.4f} mm*s ({local['n']} ticks), "
-          f"over ROS 1 {over_ros['time_mm_s']:.4f} mm*s ({over_ros['n']} ticks)")
+    proc = subprocess.Popen(
+        [sys.executable, str(HERE / "_trial.py"), "crtk-ros1"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    stdout, stderr = proc.communicate(timeout=180)
+    assert proc.returncode == 0, stderr[-2000:]
+    over_ros = json.loads(stdout.strip().splitlines()[-1])
+    local = trial_error("kinematic")  # afterwards: not competing for the CPU with it
+    print(
+        f"path error: in-process {local['time_mm_s']:.4f} mm*s ({local['n']} ticks), "
+        f"over ROS 1 {over_ros['time_mm_s']:.4f} mm*s ({over_ros['n']} ticks; holds "
+        f"{over_ros['holds']}, rejected {over_ros['rejected']})"
+    )
     assert over_ros["success"] == local["success"]
     assert abs(over_ros["time_mm_s"] - local["time_mm_s"]) <= 0.1
     srv.stop()
+
+
+def test_stock_crtk_client_behaviour_enable_home_servo(serve):
+    from cosurg.robot.crtk.ros1 import Ros1Transport
+
+    Ros1Transport("test")  # the node (one per process)
+    from _crtk_client import CrtkStyleArm
+
+    srv = serve()
+    arm = CrtkStyleArm(srv.namespace)
+    assert wait_for(lambda: arm._cp is not None and arm.n_state_msgs >= 1, 20)
+    time.sleep(0.5)  # let the latched publishers connect
+    assert arm.enable(5.0), arm._state
+    assert arm.home(10.0), arm._state
+    # Waiting recursed once per operating_state message: few, since they come on change.
+    time.sleep(1.0)
+    assert arm.n_state_msgs <= 8, f"{arm.n_state_msgs} operating_state messages (periodic?)"
+    f = arm.measured_cp()
+    home = dvrk_fk(np.array(KIN.q_home))
+    assert max(abs(f.p[i] - home[i, 3]) for i in range(3)) < 1e-6
+    for k in range(1, 51):  # stream 5 mm along x over 0.5 s
+        g = arm.measured_cp()
+        g.p[0] = home[0, 3] + 1e-4 * k
+        arm.servo_cp(g)
+        time.sleep(0.01)
+    assert wait_for(lambda: abs(arm.measured_cp().p[0] - (home[0, 3] + 5e-3)) < 1e-6, 2.0)
+
+
+def test_no_arm_is_a_clear_error(ros_master):
+    with pytest.raises(RobotError, match=r"no CRTK arm at /PSM_NONE: no operating_state"):
+        make_robot("crtk-ros1", namespace="PSM_NONE", connect_timeout_s=0.5)

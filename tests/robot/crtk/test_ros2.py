@@ -19,8 +19,11 @@ def _confined() -> str | None:
     """Why a network namespace cannot be made here, or None when it can."""
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "unshare or ip (util-linux, iproute2) not installed"
-    res = subprocess.run(["unshare", "-n", "sh", "-c", "ip link set lo up && ip -o link"],
-                         capture_output=True, text=True)
+    res = subprocess.run(
+        ["unshare", "-n", "sh", "-c", "ip link set lo up && ip -o link"],
+        capture_output=True,
+        text=True,
+    )
     if res.returncode != 0:
         return f"cannot make a network namespace: {res.stderr.strip()}"
     if "lo" not in res.stdout or any(w in res.stdout for w in ("eth", "ens", "wlan")):
@@ -43,11 +46,17 @@ def test_round_trip_over_ros2_confined():
     env["ROS_DOMAIN_ID"] = str(os.getpid() % 100)
     res = subprocess.run(
         ["unshare", "-n", "sh", "-c", f'ip link set lo up && exec "{ROS2_PYTHON}" "{SCRIPT}"'],
-        capture_output=True, text=True, env=env, timeout=240)
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=240,
+    )
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
-    print(f"\nROS 2: check_robot passed; servo_cp path within {out['gap_m'] * 1e3:.3f} mm of the "
-          f"in-process PSM; holds {out['holds']}, rejected {out['rejected']}")
+    print(
+        f"\nROS 2: check_robot passed; servo_cp path within {out['gap_m'] * 1e3:.3f} mm of the "
+        f"in-process PSM; holds {out['holds']}, rejected {out['rejected']}"
+    )
     assert out["check_robot"]
     assert out["end_gap_m"] < 1e-6  # the same pose at the end
     if out["holds"] == 0:

@@ -65,11 +65,20 @@ class CRTKArm(RobotBackend):
 
     name = "crtk"
 
-    def __init__(self, transport: Transport, namespace: str = "PSM1",
-                 kinematics: PSMKinematics | None = None, q0: ArrayLike | None = None, *,
-                 enable: bool = False, connect_timeout_s: float = 5.0,
-                 ready_timeout_s: float = 5.0, silence_s: float = SILENCE_S,
-                 lost_s: float = 1.0, move_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        transport: Transport,
+        namespace: str = "PSM1",
+        kinematics: PSMKinematics | None = None,
+        q0: ArrayLike | None = None,
+        *,
+        enable: bool = False,
+        connect_timeout_s: float = 5.0,
+        ready_timeout_s: float = 5.0,
+        silence_s: float = SILENCE_S,
+        lost_s: float = 1.0,
+        move_timeout_s: float = 30.0,
+    ) -> None:
         super().__init__(kinematics)
         self.t = transport
         self.ns = "/" + str(namespace).strip("/")
@@ -161,6 +170,7 @@ class CRTKArm(RobotBackend):
                     else:
                         self._sp = (stamp, pos)
                     self._cv.notify_all()
+
         return cb
 
     def _on_state(self, stamp: float, state: str, homed: bool, busy: bool) -> None:
@@ -183,22 +193,36 @@ class CRTKArm(RobotBackend):
             return True
 
     def _connect(self, timeout: float) -> None:
-        if not self._wait(lambda: self._op is not None and self._cp is not None
-                          and self._js is not None, timeout):
-            missing = [n for n, v in (("operating_state", self._op), ("measured_cp", self._cp),
-                                      ("measured_js", self._js)) if v is None]
-            raise RobotError(f"no CRTK arm at {self.ns}: no {', '.join(missing)} within "
-                             f"{timeout:g} s (is 'cosurg serve-crtk' or the dVRK console running"
-                             " on this ROS master / domain?)")
+        if not self._wait(
+            lambda: self._op is not None and self._cp is not None and self._js is not None, timeout
+        ):
+            missing = [
+                n
+                for n, v in (
+                    ("operating_state", self._op),
+                    ("measured_cp", self._cp),
+                    ("measured_js", self._js),
+                )
+                if v is None
+            ]
+            raise RobotError(
+                f"no CRTK arm at {self.ns}: no {', '.join(missing)} within "
+                f"{timeout:g} s (is 'cosurg serve-crtk' or the dVRK console running"
+                " on this ROS master / domain?)"
+            )
         # Commands published before the arm's subscribers are connected are lost (ROS 1).
-        cmds = [f"{self.ns}/{c}" for c in ("servo_cp", "servo_jp", "move_jp", "jaw/servo_jp",
-                                           "state_command")]
+        cmds = [
+            f"{self.ns}/{c}"
+            for c in ("servo_cp", "servo_jp", "move_jp", "jaw/servo_jp", "state_command")
+        ]
         end = time.monotonic() + timeout
         while any(self.t.subscribers(c) == 0 for c in cmds):
             if time.monotonic() > end:
                 missing = [c for c in cmds if self.t.subscribers(c) == 0]
-                raise RobotError(f"{self.ns}: the arm does not subscribe to {', '.join(missing)}"
-                                 f" within {timeout:g} s")
+                raise RobotError(
+                    f"{self.ns}: the arm does not subscribe to {', '.join(missing)}"
+                    f" within {timeout:g} s"
+                )
             time.sleep(0.01)
         self._snapshot()
         self._resync()
@@ -236,20 +260,30 @@ class CRTKArm(RobotBackend):
         self._pub_state(self.t.now(), cmd)
         if not self._wait(cond, timeout):
             state, homed, busy = self.operating_state
-            raise RobotError(f"{self.ns}: '{cmd}' sent, but the arm is {state} (homed: {homed},"
-                             f" busy: {busy}) after {timeout:g} s; expected {what}")
+            raise RobotError(
+                f"{self.ns}: '{cmd}' sent, but the arm is {state} (homed: {homed},"
+                f" busy: {busy}) after {timeout:g} s; expected {what}"
+            )
 
     def enable(self, timeout_s: float = 5.0) -> None:
         """Send ``enable`` and wait for ENABLED."""
         self._check_open()
-        self._state_command("enable", lambda: self._op is not None and self._op[1] == "ENABLED",
-                            timeout_s, "ENABLED")
+        self._state_command(
+            "enable",
+            lambda: self._op is not None and self._op[1] == "ENABLED",
+            timeout_s,
+            "ENABLED",
+        )
 
     def home(self, timeout_s: float = 30.0) -> None:
         """Send ``home`` and wait until homed and not busy (moves the arm)."""
         self._check_open()
-        self._state_command("home", lambda: self._op is not None and self._op[2]
-                            and not self._op[3], timeout_s, "homed and not busy")
+        self._state_command(
+            "home",
+            lambda: self._op is not None and self._op[2] and not self._op[3],
+            timeout_s,
+            "homed and not busy",
+        )
         self._snapshot()
         self._resync()
 
@@ -257,8 +291,12 @@ class CRTKArm(RobotBackend):
         """Send ``disable`` and wait for DISABLED; the backend stops commanding."""
         self._check_open()
         self._engaged = False
-        self._state_command("disable", lambda: self._op is not None
-                            and self._op[1] == "DISABLED", timeout_s, "DISABLED")
+        self._state_command(
+            "disable",
+            lambda: self._op is not None and self._op[1] == "DISABLED",
+            timeout_s,
+            "DISABLED",
+        )
 
     def _ready(self) -> bool:
         return self._op is not None and self._op[1] == "ENABLED" and self._op[2]
@@ -269,14 +307,18 @@ class CRTKArm(RobotBackend):
             if not self._ready():
                 state, homed, _ = self.operating_state
                 self._engaged = False
-                raise RobotError(f"{self.ns}: the arm reported {state} (homed: {homed}) while "
-                                 "being commanded: stopped, nothing more is sent")
+                raise RobotError(
+                    f"{self.ns}: the arm reported {state} (homed: {homed}) while "
+                    "being commanded: stopped, nothing more is sent"
+                )
             return
         if not self._wait(self._ready, self.ready_timeout_s):
             state, homed, _ = self.operating_state
-            raise RobotError(f"{self.ns}: servo refused, the arm is {state} (homed: {homed}) "
-                             f"after {self.ready_timeout_s:g} s; enable and home it first "
-                             "(enable=True, or the dVRK console)")
+            raise RobotError(
+                f"{self.ns}: servo refused, the arm is {state} (homed: {homed}) "
+                f"after {self.ready_timeout_s:g} s; enable and home it first "
+                "(enable=True, or the dVRK console)"
+            )
         self._engaged = True
         self._resync()
 
@@ -308,8 +350,11 @@ class CRTKArm(RobotBackend):
             self._hold(t0)
             self._wait(lambda: time.monotonic() - self.last_fresh_s <= self.silence_s, dt)
             if time.monotonic() - self.last_fresh_s <= self.silence_s:
-                log.warning("%s: measured_cp back after %.1f ms: resuming", self.ns,
-                            1e3 * (time.monotonic() - self.hold_started_s))
+                log.warning(
+                    "%s: measured_cp back after %.1f ms: resuming",
+                    self.ns,
+                    1e3 * (time.monotonic() - self.hold_started_s),
+                )
                 self.holding = False
                 self._snapshot()
                 self._resync(goal=False)
@@ -335,8 +380,9 @@ class CRTKArm(RobotBackend):
             cp, js, spm = self._cp, self._js, self._sp
             if cp is None or js is None or cp[0] <= stamp or js[0] < cp[0]:
                 return time.monotonic() - self.last_fresh_s > self.silence_s
-            echoed[0] = (spm is not None and spm[0] >= cp[0]
-                         and float(np.abs(spm[1] - sp).max()) < 1e-5)
+            echoed[0] = (
+                spm is not None and spm[0] >= cp[0] and float(np.abs(spm[1] - sp).max()) < 1e-5
+            )
             return echoed[0] or time.monotonic() - self.last_sent_s > echo_wait
 
         self._wait(answered, self.lost_s)
@@ -352,12 +398,17 @@ class CRTKArm(RobotBackend):
             self.holding = True
             self.holds += 1
             self.hold_started_s = now
-            log.warning("%s: no measured_cp for %.1f ms: holding, sending nothing", self.ns,
-                        1e3 * (now - self.last_fresh_s))
+            log.warning(
+                "%s: no measured_cp for %.1f ms: holding, sending nothing",
+                self.ns,
+                1e3 * (now - self.last_fresh_s),
+            )
         elif now - self.last_fresh_s > self.lost_s:
-            raise RobotError(f"{self.ns}: arm silent for {now - self.last_fresh_s:.2f} s "
-                             f"(holding since {1e3 * (self.hold_started_s - self.last_fresh_s):.1f}"
-                             " ms after its last measured_cp): stopped")
+            raise RobotError(
+                f"{self.ns}: arm silent for {now - self.last_fresh_s:.2f} s "
+                f"(holding since {1e3 * (self.hold_started_s - self.last_fresh_s):.1f}"
+                " ms after its last measured_cp): stopped"
+            )
 
     # -- reads and reset ----------------------------------------------------------
 
@@ -382,14 +433,22 @@ class CRTKArm(RobotBackend):
 
         def there() -> bool:
             js, op = self._js, self._op
-            return (js is not None and js[0] > stamp and op is not None and not op[3]
-                    and float(np.abs(js[1] - q).max()) < 1e-7)
+            return (
+                js is not None
+                and js[0] > stamp
+                and op is not None
+                and not op[3]
+                and float(np.abs(js[1] - q).max()) < 1e-7
+            )
 
         if not self._wait(there, self.move_timeout_s):
-            raise RobotError(f"{self.ns}: move_jp to {q.tolist()} not finished after "
-                             f"{self.move_timeout_s:g} s")
-        self._wait(lambda: self._cp is not None and self._js is not None
-                   and self._cp[0] >= self._js[0], 0.1)
+            raise RobotError(
+                f"{self.ns}: move_jp to {q.tolist()} not finished after {self.move_timeout_s:g} s"
+            )
+        self._wait(
+            lambda: self._cp is not None and self._js is not None and self._cp[0] >= self._js[0],
+            0.1,
+        )
         self._snapshot()
         self.holding = False
         self._goal[:] = q  # _require_ready may have re-synced to where the arm was

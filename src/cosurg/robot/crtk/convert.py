@@ -82,11 +82,13 @@ def quat_from_matrix(R: FloatArray) -> tuple[float, float, float, float]:
 
 def matrix_from_quat(qx: float, qy: float, qz: float, qw: float) -> FloatArray:
     """Rotation matrix (3, 3) of a unit quaternion."""
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
-        [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
-        [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+            [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+            [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)],
+        ]
+    )
 
 
 def pose_to_wire(T_base_tip: ArrayLike, tip_offset_m: float = TIP_OFFSET_M) -> FloatArray:
@@ -117,8 +119,9 @@ def pose_from_wire(v: ArrayLike, tip_offset_m: float = TIP_OFFSET_M) -> FloatArr
     return wire_to_tip(T, tip_offset_m)
 
 
-def twist_to_wire(twist_tip: ArrayLike, T_base_tip: ArrayLike,
-                  tip_offset_m: float = TIP_OFFSET_M) -> FloatArray:
+def twist_to_wire(
+    twist_tip: ArrayLike, T_base_tip: ArrayLike, tip_offset_m: float = TIP_OFFSET_M
+) -> FloatArray:
     """Tip twist (6,) ``[v; w]`` [m/s, rad/s] in the base frame -> the wire point's twist (6,).
 
     The wire point is ``tip_offset_m`` back along the tip's z: v_wire = v - w x r with

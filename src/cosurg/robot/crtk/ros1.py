@@ -32,8 +32,10 @@ def _import_ros1() -> Any:
     try:
         import rospy
     except ImportError as err:
-        raise RobotError(f"ROS 1 is not available ({err}): run 'make ros' (Debian python3-rospy "
-                         "and a .pth file reaching /usr/lib/python3/dist-packages)") from err
+        raise RobotError(
+            f"ROS 1 is not available ({err}): run 'make ros' (Debian python3-rospy "
+            "and a .pth file reaching /usr/lib/python3/dist-packages)"
+        ) from err
     from cosurg.robot.crtk.msggen import ensure_crtk_msgs
 
     ensure_crtk_msgs()
@@ -53,15 +55,22 @@ class Ros1Transport:
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from sensor_msgs.msg import JointState
 
-        self._cls = {"pose": PoseStamped, "joints": JointState, "twist": TwistStamped,
-                     "state": crtk.OperatingState, "string": crtk.StringStamped}
+        self._cls = {
+            "pose": PoseStamped,
+            "joints": JointState,
+            "twist": TwistStamped,
+            "state": crtk.OperatingState,
+            "string": crtk.StringStamped,
+        }
         with _init_lock:
             if not rospy.core.is_initialized():
                 try:
                     rospy.init_node(node_name, anonymous=True, disable_signals=True)
                 except Exception as err:
-                    raise RobotError(f"ROS 1: cannot start a node ({err}); is a master running"
-                                     f" at {os.environ.get('ROS_MASTER_URI')}?") from err
+                    raise RobotError(
+                        f"ROS 1: cannot start a node ({err}); is a master running"
+                        f" at {os.environ.get('ROS_MASTER_URI')}?"
+                    ) from err
         self._topics: list[Any] = []
         self._pubs: dict[str, Any] = {}
 
@@ -113,8 +122,9 @@ class Ros1Transport:
                 a, o = m.pose.position, m.pose.orientation
                 callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]))
             elif kind == "joints":
-                callback(stamp, tuple(m.name), np.array(m.position, float),
-                         np.array(m.velocity, float))
+                callback(
+                    stamp, tuple(m.name), np.array(m.position, float), np.array(m.velocity, float)
+                )
             elif kind == "twist":
                 a, o = m.twist.linear, m.twist.angular
                 callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z]))
@@ -143,6 +153,11 @@ class CrtkRos1PSM(CRTKArm):
 
     name = "crtk-ros1"
 
-    def __init__(self, namespace: str = "PSM1", kinematics: PSMKinematics | None = None,
-                 q0: Any = None, **options: Any) -> None:
+    def __init__(
+        self,
+        namespace: str = "PSM1",
+        kinematics: PSMKinematics | None = None,
+        q0: Any = None,
+        **options: Any,
+    ) -> None:
         super().__init__(Ros1Transport("cosurg_client"), namespace, kinematics, q0, **options)

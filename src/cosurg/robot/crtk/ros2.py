@@ -37,9 +37,11 @@ def _import_rclpy() -> Any:
     try:
         import rclpy
     except ImportError as err:
-        raise RobotError(f"ROS 2 is not available ({err}): use the ROS 2 environment made by "
-                         "'make ros' (.venv/ros2/bin/python), or pip install 'cosurg[ros2]' "
-                         "in a venv without ROS 1") from err
+        raise RobotError(
+            f"ROS 2 is not available ({err}): use the ROS 2 environment made by "
+            "'make ros' (.venv/ros2/bin/python), or pip install 'cosurg[ros2]' "
+            "in a venv without ROS 1"
+        ) from err
     return rclpy
 
 
@@ -75,11 +77,19 @@ class Ros2Transport:
 
             state_cls = string_cls = String
             self._crtk = False
-        self._cls = {"pose": PoseStamped, "joints": JointState, "twist": TwistStamped,
-                     "state": state_cls, "string": string_cls}
+        self._cls = {
+            "pose": PoseStamped,
+            "joints": JointState,
+            "twist": TwistStamped,
+            "state": state_cls,
+            "string": string_cls,
+        }
         self._qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._latched = QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         self._pubs: dict[str, Any] = {}
         self._closed = False
 
@@ -149,8 +159,9 @@ class Ros2Transport:
                 a, o = m.pose.position, m.pose.orientation
                 callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]))
             elif kind == "joints":
-                callback(stamp, tuple(m.name), np.array(m.position, float),
-                         np.array(m.velocity, float))
+                callback(
+                    stamp, tuple(m.name), np.array(m.position, float), np.array(m.velocity, float)
+                )
             elif kind == "twist":
                 a, o = m.twist.linear, m.twist.angular
                 callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z]))
@@ -160,8 +171,9 @@ class Ros2Transport:
                 callback(stamp, m.string)
 
         latched = topic.endswith("operating_state") or topic.endswith("state_command")
-        self.node.create_subscription(self._cls[kind], topic, cb,
-                                      self._latched if latched else self._qos)
+        self.node.create_subscription(
+            self._cls[kind], topic, cb, self._latched if latched else self._qos
+        )
 
     def close(self) -> None:
         if not self._closed:
@@ -181,6 +193,11 @@ class CrtkRos2PSM(CRTKArm):
 
     name = "crtk-ros2"
 
-    def __init__(self, namespace: str = "PSM1", kinematics: PSMKinematics | None = None,
-                 q0: Any = None, **options: Any) -> None:
+    def __init__(
+        self,
+        namespace: str = "PSM1",
+        kinematics: PSMKinematics | None = None,
+        q0: Any = None,
+        **options: Any,
+    ) -> None:
         super().__init__(Ros2Transport("cosurg_client"), namespace, kinematics, q0, **options)

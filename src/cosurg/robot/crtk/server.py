@@ -66,9 +66,15 @@ class CRTKServer:
         enabled: start ENABLED and homed instead of DISABLED.
     """
 
-    def __init__(self, transport: Transport, robot: RobotBackend, namespace: str = "PSM1",
-                 rate_hz: float = 100.0, fault_after_commands: int | None = None,
-                 enabled: bool = False) -> None:
+    def __init__(
+        self,
+        transport: Transport,
+        robot: RobotBackend,
+        namespace: str = "PSM1",
+        rate_hz: float = 100.0,
+        fault_after_commands: int | None = None,
+        enabled: bool = False,
+    ) -> None:
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 5000.0):
             raise RobotError(f"serve-crtk --rate-hz: expected 1..5000, got {rate_hz}")
         self.t = transport
@@ -103,9 +109,15 @@ class CRTKServer:
             "jaw/setpoint_js": p(f"{ns}/jaw/setpoint_js", "joints"),
             "operating_state": p(f"{ns}/operating_state", "state", latched=True),
         }
-        for topic, kind in (("state_command", "string"), ("servo_cp", "pose"),
-                            ("move_cp", "pose"), ("servo_jp", "joints"), ("move_jp", "joints"),
-                            ("jaw/servo_jp", "joints"), ("jaw/move_jp", "joints")):
+        for topic, kind in (
+            ("state_command", "string"),
+            ("servo_cp", "pose"),
+            ("move_cp", "pose"),
+            ("servo_jp", "joints"),
+            ("move_jp", "joints"),
+            ("jaw/servo_jp", "joints"),
+            ("jaw/move_jp", "joints"),
+        ):
             self.t.subscribe(f"{ns}/{topic}", kind, self._enqueue(topic))
         self._publish_state()
 
@@ -114,6 +126,7 @@ class CRTKServer:
     def _enqueue(self, topic: str) -> Any:
         def cb(stamp: float, *payload: Any) -> None:
             self._queue.append((topic, payload))
+
         return cb
 
     def _refuse(self, topic: str, why: str) -> None:
@@ -168,8 +181,11 @@ class CRTKServer:
             return
         jump = float(np.max(np.abs(q - robot.setpoint_js()) / self._vmax))
         if jump > MAX_SERVO_JUMP_S:
-            self._refuse(topic, f"jump: {jump:.3f} s at the speed limits (> {MAX_SERVO_JUMP_S}"
-                         " s); use move_cp/move_jp for large motions")
+            self._refuse(
+                topic,
+                f"jump: {jump:.3f} s at the speed limits (> {MAX_SERVO_JUMP_S}"
+                " s); use move_cp/move_jp for large motions",
+            )
             return
         self._jmove = None
         if self.busy and not self._homing:
@@ -280,8 +296,13 @@ class CRTKServer:
         period = self.period_s
         t_end = math.inf if duration_s is None else time.monotonic() + duration_s
         nxt = time.monotonic()
-        log.info("%s: serving at %.0f Hz (%s backend), state %s", self.ns, 1.0 / period,
-                 self.robot.name, self.state)
+        log.info(
+            "%s: serving at %.0f Hz (%s backend), state %s",
+            self.ns,
+            1.0 / period,
+            self.robot.name,
+            self.state,
+        )
         while not self._stop.is_set() and time.monotonic() < t_end:
             self.tick()
             nxt += period
@@ -302,9 +323,15 @@ class CRTKServer:
         self.robot.close()
 
 
-def serve(ros: int, namespace: str = "PSM1", backend: str = "kinematic",
-          rate_hz: float = 100.0, fault_after_commands: int | None = None,
-          enabled: bool = False, duration_s: float | None = None) -> None:
+def serve(
+    ros: int,
+    namespace: str = "PSM1",
+    backend: str = "kinematic",
+    rate_hz: float = 100.0,
+    fault_after_commands: int | None = None,
+    enabled: bool = False,
+    duration_s: float | None = None,
+) -> None:
     """Serve ``backend`` as a CRTK arm over ROS ``ros`` (1 or 2) until interrupted."""
     from cosurg.robot.registry import make_robot
 
@@ -322,8 +349,9 @@ def serve(ros: int, namespace: str = "PSM1", backend: str = "kinematic",
         transport = Ros2Transport(node)
     else:
         raise RobotError(f"serve-crtk --ros: expected 1 or 2, got {ros!r}")
-    server = CRTKServer(transport, make_robot(backend), namespace, rate_hz,
-                        fault_after_commands, enabled)
+    server = CRTKServer(
+        transport, make_robot(backend), namespace, rate_hz, fault_after_commands, enabled
+    )
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, lambda *_: server.stop())
     try:
@@ -341,8 +369,13 @@ def add_arguments(p: Any) -> None:
     p.add_argument("--backend", choices=("kinematic", "mujoco"), default="kinematic")
     p.add_argument("--rate-hz", type=float, default=100.0, help="publishing rate (default 100)")
     p.add_argument("--enabled", action="store_true", help="start ENABLED and homed")
-    p.add_argument("--fault-after-commands", type=int, default=None, metavar="N",
-                   help="simulate an arm FAULT after N servo commands (tests)")
+    p.add_argument(
+        "--fault-after-commands",
+        type=int,
+        default=None,
+        metavar="N",
+        help="simulate an arm FAULT after N servo commands (tests)",
+    )
     p.add_argument("--duration-s", type=float, default=None, help="stop after this long")
 
 
@@ -355,8 +388,15 @@ def run_from_args(args: Any) -> int:
     root.addHandler(handler)
     root.setLevel(logging.INFO)
     root.propagate = False
-    serve(args.ros, args.namespace, args.backend, args.rate_hz, args.fault_after_commands,
-          args.enabled, args.duration_s)
+    serve(
+        args.ros,
+        args.namespace,
+        args.backend,
+        args.rate_hz,
+        args.fault_after_commands,
+        args.enabled,
+        args.duration_s,
+    )
     return 0
 
 

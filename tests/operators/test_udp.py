@@ -324,12 +324,14 @@ def test_fuzzed_stream_read_while_it_arrives_never_returns_a_bad_sample(dgs, rnd
     src.open()
     try:
         expected, _ = oracle_stream(dgs)
-        valid_seqs = {}
-        last = None
-        for d in dgs:  # which datagrams are valid in stream order (as the oracle says)
+        valid: dict[int, list[bytes]] = {}  # seq -> the valid datagrams with it (in stream
+        last = None  # order, by the oracle); wrap-around can make a seq valid twice
+        n_valid = 0
+        for d in dgs:
             if oracle_fields(d) == "ok" and (last is None or signed_diff(oracle_seq(d), last) > 0):
                 last = oracle_seq(d)
-                valid_seqs[last] = d
+                valid.setdefault(last, []).append(d)
+                n_valid += 1
         seen = []
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             for d in dgs:
@@ -343,11 +345,11 @@ def test_fuzzed_stream_read_while_it_arrives_never_returns_a_bad_sample(dgs, rnd
         seen.append(src.latest())
         for s in seen:
             if s is not None:
-                assert s.seq in valid_seqs and sample_matches(s, valid_seqs[s.seq])
+                assert any(sample_matches(s, d) for d in valid.get(s.seq, []))
         for k in ("received", *REJECTIONS[:-1]):
             assert c[k] == expected[k], k
-        assert c["accepted"] + c["flood_dropped"] == len(valid_seqs)
-        assert c["accepted"] >= len({s.seq for s in seen if s is not None})
+        assert c["accepted"] + c["flood_dropped"] == n_valid
+        assert c["accepted"] >= len({id(s) for s in seen if s is not None})
     finally:
         src.close()
 
@@ -506,3 +508,14 @@ def test_receive_time_is_the_kernel_arrival_time_not_when_the_thread_got_to_it()
         assert s.t_recv_s < t_restart - 0.07
     finally:
         src.close()
+
+
+def test_serial_arithmetic_can_accept_a_sequence_number_twice(source):
+    """Each is newer than the one before (in steps < 2**31), so all four are valid."""
+    seqs = [0, 2**31 - 1, 2**32 - 2, 0]
+    got = []
+    for i, q in enumerate(seqs):
+        burst(source, [pack_sample([float(i), 0.0, 0.0], q)])
+        got.append((source.latest().seq, source.latest().position_mm[0]))
+    assert got == [(0, 0.0), (2**31 - 1, 1.0), (2**32 - 2, 2.0), (0, 3.0)]
+    assert source.counters()["stale_seq"] == 0

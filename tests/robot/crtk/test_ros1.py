@@ -313,3 +313,24 @@ def test_stock_crtk_client_behaviour_enable_home_servo(serve):
 def test_no_arm_is_a_clear_error(ros_master):
     with pytest.raises(RobotError, match=r"no CRTK arm at /PSM_NONE: no operating_state"):
         make_robot("crtk-ros1", namespace="PSM_NONE", connect_timeout_s=0.5)
+
+
+def test_serve_crtk_without_master_is_one_line_exit_2(ros_master):
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]  # nothing listens there
+    env = {**os.environ, "ROS_MASTER_URI": f"http://127.0.0.1:{port}"}
+    res = subprocess.run(
+        [sys.executable, "-m", "cosurg.cli", "serve-crtk", "--ros", "1"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        f"cosurg: error: ROS 1: no master at ROS_MASTER_URI=http://127.0.0.1:{port}; start one "
+        "bound to loopback: rosmaster --core -p PORT (with ROS_IP=127.0.0.1)"
+    ]

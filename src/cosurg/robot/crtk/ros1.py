@@ -64,6 +64,14 @@ class Ros1Transport:
         }
         with _init_lock:
             if not rospy.core.is_initialized():
+                import rosgraph
+
+                uri = rosgraph.get_master_uri()
+                if not rosgraph.Master("/cosurg", master_uri=uri).is_online():
+                    raise RobotError(
+                        f"ROS 1: no master at ROS_MASTER_URI={uri}; start one bound to "
+                        "loopback: rosmaster --core -p PORT (with ROS_IP=127.0.0.1)"
+                    )
                 try:
                     rospy.init_node(node_name, anonymous=True, disable_signals=True)
                 except Exception as err:

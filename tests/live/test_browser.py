@@ -138,7 +138,7 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
     ])  # fmt: skip
     try:
         page = _open(browser, url)
-        time.sleep(2.5)
+        time.sleep(1.5)
         shot = _shot(page)  # mid-trial: the README's picture
         assert pixel_variance(shot, SCENE) > 20.0
         keep = os.environ.get("COSURG_SCREENSHOT")

@@ -58,14 +58,27 @@ _RT_PRIORITY = 10  # SCHED_FIFO priority of the loop's thread, where the OS perm
 
 
 def _realtime(on: bool) -> str:
-    """Ask for (or give back) real-time scheduling of this thread; the policy in force."""
+    """Ask for (or give back) real-time scheduling; the policy of this thread in force.
+
+    The loop's thread gets SCHED_FIFO priority ``_RT_PRIORITY``, every other thread of
+    the process (viewer, viser's server, device receivers) one below it: a thread that
+    holds the GIL must not be starved by other processes while the loop waits for it.
+    Without the permission (not root, no CAP_SYS_NICE) nothing changes.
+    """
+    me = threading.get_native_id()
     try:
-        if on:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(_RT_PRIORITY))
-        else:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [me]
+    for tid in tids:
+        try:
+            if on:
+                prio = _RT_PRIORITY if tid == me else _RT_PRIORITY - 1
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(prio))
+            else:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
     try:
         return "fifo" if os.sched_getscheduler(0) == os.SCHED_FIFO else "other"
     except (AttributeError, OSError):

@@ -13,7 +13,15 @@ import pytest
 from cosurg.demos import load_bundled
 from cosurg.demos.shapes import FAMILIES, family, helix, ratio, spiral, uturn
 from cosurg.errors import ConfigError, DataError
-from cosurg.lfd import GridMDP, IRLConfig, discretise, learn, learn_joint, reproduction_error
+from cosurg.lfd import (
+    GridMDP,
+    IRLConfig,
+    discretise,
+    learn,
+    learn_joint,
+    make_irl,
+    reproduction_error,
+)
 from cosurg.lfd.irl import detour_need, resolve_reward_scale
 from cosurg.lfd.mdp import check_memory, estimated_bytes
 from cosurg.planning import plan_path
@@ -121,3 +129,18 @@ def test_spiral_with_a_tight_inner_turn_is_a_known_limit():
     # Its inner turns are 3.4 cells apart across a 60-cell loop: beta ~ 90 (see lfd.irl).
     st = discretise(GridMDP(), spiral(1.5).positions)
     assert resolve_reward_scale(GridMDP(), [st], IRLConfig()) > 60
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_the_paper_rows_do_not_move(n):
+    # Fig. 6 uses the sampled estimator on the bundled paths: under the new defaults
+    # it is the same run as under the paper's formulation (beta resolves to 5 there,
+    # the sampled step size stays 0.05).
+    mdp = GridMDP()
+    st = discretise(mdp, load_bundled(n).positions)
+    new = make_irl("deep", mdp, IRLConfig(estimator="sampled", episodes=60), seed=1).fit(st)
+    old = make_irl("deep", mdp, IRLConfig.paper(estimator="sampled", episodes=60), seed=1).fit(st)
+    assert new.reward_scale == old.reward_scale == 5.0
+    np.testing.assert_array_equal(new.q, old.q)
+    np.testing.assert_array_equal(new.history.returns, old.history.returns)
+    assert IRLConfig().step_size == 0.1 and IRLConfig(estimator="sampled").step_size == 0.05

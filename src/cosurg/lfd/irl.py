@@ -99,7 +99,9 @@ class IRLConfig:
         iterations: reward updates for ``exact``.
         episodes: Q-learning episodes for ``sampled``; the reward is updated every
             ``update_every`` episodes.
-        learning_rate: Adam step size on the reward parameters.
+        learning_rate: Adam step size on the reward parameters; None: 0.1 for
+            ``exact`` (issue 10), 0.05 for ``sampled`` (the step size the paper's
+            Fig. 6 rows were measured with, kept so that they do not move).
         weight_decay: lambda of the Gaussian prior log P(theta) (eq. (2)-(3)).
         reward_scale: beta, see the module docstring; ``"auto"`` chooses it from
             the demonstration (:func:`resolve_reward_scale`).
@@ -119,7 +121,7 @@ class IRLConfig:
     iterations: int = 80
     episodes: int = 1000
     update_every: int = 10
-    learning_rate: float = 0.1
+    learning_rate: float | None = None
     weight_decay: float = 1e-4
     reward_scale: float | Literal["auto"] = "auto"
     detour_safety: float = 2.0
@@ -142,6 +144,8 @@ class IRLConfig:
                 f"patience: {self.patience}, stop_match: {self.stop_match}; "
                 "expected patience >= 0 and 0 <= stop_match <= 1"
             )
+        if self.learning_rate is not None and not self.learning_rate > 0:
+            raise ConfigError(f"learning_rate: {self.learning_rate}; expected > 0 or None")
         if not 0.0 < self.gamma <= 1.0:
             raise ConfigError(f"gamma: {self.gamma}; expected 0 < gamma <= 1")
         if self.reward_scale != "auto" and not (
@@ -150,6 +154,13 @@ class IRLConfig:
             raise ConfigError(f"reward_scale: {self.reward_scale!r}; expected > 0 or 'auto'")
         if not self.step_margin > 0 or not self.detour_safety > 0:
             raise ConfigError("step_margin and detour_safety must be > 0")
+
+    @property
+    def step_size(self) -> float:
+        """The Adam step size of the run (``learning_rate`` resolved)."""
+        if self.learning_rate is not None:
+            return float(self.learning_rate)
+        return 0.1 if self.estimator == "exact" else 0.05
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
@@ -451,7 +462,7 @@ class MaxEntIRL(_MaxEntBase):
     algo: Algo = "linear"
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
-        return _LinearReward(self.mdp.n_states, self.config.learning_rate, self.config.weight_decay)
+        return _LinearReward(self.mdp.n_states, self.config.step_size, self.config.weight_decay)
 
 
 class DeepMaxEntIRL(_MaxEntBase):
@@ -462,7 +473,7 @@ class DeepMaxEntIRL(_MaxEntBase):
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
         return _NetReward(
-            self.mdp.n_states, self.config.learning_rate, self.config.weight_decay, rng
+            self.mdp.n_states, self.config.step_size, self.config.weight_decay, rng
         )
 
 

@@ -160,6 +160,7 @@ def plan_path(
     return PlannedPath(raw_mm=ro.path_mm, smooth_mm=smooth, states=ro.states, reached=ro.reached)
 
 
+_GAP_CELLS = 2  # a demo excursion between two matched cells is kept within this many cells
 KNOT_SPACING_MM = 1.0
 """Arc length over which demonstration samples are averaged into one knot [mm]."""
 
@@ -175,9 +176,10 @@ def fit_to_demonstrations(
 
     Walks the rollout's cells in order. A cell that the demonstration enters after
     the previous matched one contributes the demonstration's samples in it, and
-    the samples between two consecutive matched cells when they all lie next to
-    one of the two (a corner the 26-neighbour move cuts; not a loop the rollout
-    skipped). Other cells contribute their centre. Runs of samples are averaged
+    the samples between two consecutive matched cells when they all lie within 2
+    cells of one of the two (a corner the 26-neighbour move cuts, or the tip of a
+    turn tighter than a cell that :func:`~cosurg.lfd.mdp.discretise` cut as a
+    loop; a longer excursion that the rollout skipped is left out). Other cells contribute their centre. Runs of samples are averaged
     per ``knot_spacing_mm`` of arc length, which removes tremor below that scale.
     Of several demonstrations, the one that matches most rollout cells is used.
 
@@ -217,7 +219,7 @@ def _fit_one(
     pieces: list[FloatArray] = []
     # cursor: first run a match may use; prev: (rollout index, last sample) of the last match
     cursor, prev, n_matched = 0, None, 0
-    for k in range(1, len(st) - 1):  # the ends are the exact start and target
+    for k in range(len(st)):  # the exact start and target are added around the pieces
         hit = np.flatnonzero((run_cell == st[k]) & (run_index >= cursor))
         if hit.size == 0:
             pieces.append(path[k : k + 1])
@@ -230,7 +232,7 @@ def _fit_one(
             near = np.minimum(
                 np.abs(gap - ijk_path[k - 1]).max(axis=1), np.abs(gap - ijk_path[k]).max(axis=1)
             )
-            if np.all(near <= 1):
+            if np.all(near <= _GAP_CELLS):
                 lo = prev[1] + 1
         pieces.append(_binned(demo[lo : hi + 1], knot_mm))
         cursor, prev = r + 1, (k, hi)

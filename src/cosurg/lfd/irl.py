@@ -472,9 +472,7 @@ class DeepMaxEntIRL(_MaxEntBase):
     scales_visitation = True
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
-        return _NetReward(
-            self.mdp.n_states, self.config.step_size, self.config.weight_decay, rng
-        )
+        return _NetReward(self.mdp.n_states, self.config.step_size, self.config.weight_decay, rng)
 
 
 def make_irl(

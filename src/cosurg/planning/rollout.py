@@ -179,8 +179,9 @@ def fit_to_demonstrations(
     the samples between two consecutive matched cells when they all lie within 2
     cells of one of the two (a corner the 26-neighbour move cuts, or the tip of a
     turn tighter than a cell that :func:`~cosurg.lfd.mdp.discretise` cut as a
-    loop; a longer excursion that the rollout skipped is left out). Other cells contribute their centre. Runs of samples are averaged
-    per ``knot_spacing_mm`` of arc length, which removes tremor below that scale.
+    loop; a longer excursion that the rollout skipped is left out). Other cells
+    contribute their centre. Runs of samples are averaged per ``knot_spacing_mm``
+    of arc length, which removes tremor below that scale.
     Of several demonstrations, the one that matches most rollout cells is used.
 
     Args:

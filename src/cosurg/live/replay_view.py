@@ -91,9 +91,8 @@ class ReplayViewer:
         self.server = server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = int(server.get_port())
         self.host = server.get_host()
-        server.gui.configure_theme(
-            control_layout="fixed", dark_mode=True, show_logo=False, show_share_button=False
-        )
+        server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False)
+        server.gui.main_panel.dock_right()
         c = self.frame.to_base_m(0.5 * (self.workspace.lo_mm + self.workspace.hi_mm))
         server.initial_camera.position = (c[0] + 0.10, c[1] - 0.15, c[2] + 0.10)
         server.initial_camera.look_at = (c[0], c[1], c[2] + 0.01)

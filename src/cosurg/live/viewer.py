@@ -177,13 +177,13 @@ class Viewer:
         self.host = server.get_host()
         self.port = int(server.get_port())
         server.gui.configure_theme(
-            control_layout="fixed",
             control_width="medium",
             dark_mode=True,
             show_logo=False,
             show_share_button=False,
             brand_color=(34, 139, 230),
         )
+        server.gui.main_panel.dock_right()
         server.scene.set_up_direction("+z")
         c = self._box_centre_m()
         server.initial_camera.position = (c[0] + 0.10, c[1] - 0.15, c[2] + 0.10)

@@ -12,13 +12,25 @@ is replaced by alpha_min. NaN inputs reach the fuzzy engine, which reads them as
 the worst case (see :mod:`cosurg.control.fuzzy`); a NaN distance selects the
 aggressive rules.
 
+* ``"learned:FILE"``: a policy trained on ``cosurg/Arbitration-v0`` and exported to
+  ``FILE`` (.npz), evaluated with NumPy (:mod:`cosurg.control.learned`).
+
 The policies are small classes with the :class:`Arbitration` protocol, built by
 :func:`make_arbitration` from the name in :class:`ArbitrationConfig`. Their
 ``update`` is called once per control period and allocates nothing.
+
+Two registries: :data:`ARBITRATIONS` maps a plain name to a class built from the
+config; :data:`ARBITRATION_FAMILIES` maps a prefix to a class, given as
+``"module:Class"`` and imported only when used, built from the config and the
+argument after the colon (``"learned:runs/policy.npz"``). Such a class also has a
+``check(arg)`` static method that raises :class:`ConfigError` for a bad argument, so
+a mode is validated where it enters (:func:`check_arbitration_mode`). A new
+arbitration is one module and one line in one of the two registries.
 """
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -34,7 +46,7 @@ class ArbitrationConfig:
     """Arbitration settings.
 
     Attributes:
-        mode: ``"none"``, ``"simple"`` or ``"auto"``.
+        mode: ``"none"``, ``"simple"``, ``"auto"`` or ``"learned:FILE"``.
         alpha: the constant alpha of ``"simple"``, and the starting alpha of ``"auto"``
             (the paper gives none; starting where ``"simple"`` stays makes the two
             modes identical until the fuzzy rules first act).
@@ -52,10 +64,7 @@ class ArbitrationConfig:
     fuzzy: FuzzyConfig = field(default_factory=FuzzyConfig)
 
     def __post_init__(self) -> None:
-        if self.mode not in ARBITRATIONS:
-            raise ConfigError(
-                f"arbitration mode: expected one of {tuple(ARBITRATIONS)}, got {self.mode!r}"
-            )
+        check_arbitration_mode(self.mode)
         if not 0.0 <= self.alpha_min <= self.alpha_max <= 1.0:
             raise ConfigError(
                 "arbitration alpha_min, alpha_max: expected 0 <= alpha_min <= alpha_max <= 1, "
@@ -162,7 +171,50 @@ ARBITRATIONS: MappingProxyType[str, Callable[[ArbitrationConfig], Arbitration]] 
 """The arbitration policies by name."""
 
 
+ARBITRATION_FAMILIES: MappingProxyType[str, str] = MappingProxyType(
+    {"learned": "cosurg.control.learned:LearnedArbitration"}
+)
+"""Parametrised policies ``"PREFIX:ARG"``: prefix -> ``"module:Class"`` (imported on use)."""
+
+
+def _family(prefix: str) -> Callable[..., Arbitration]:
+    module, _, cls = ARBITRATION_FAMILIES[prefix].partition(":")
+    return getattr(importlib.import_module(module), cls)  # type: ignore[no-any-return]
+
+
+def check_arbitration_mode(mode: object) -> str:
+    """``mode`` if it names an arbitration, else :class:`ConfigError` saying what is expected.
+
+    A plain name must be in :data:`ARBITRATIONS`; ``"PREFIX:ARG"`` needs a prefix in
+    :data:`ARBITRATION_FAMILIES` and an argument its class accepts (``learned:FILE``:
+    a readable policy file).
+    """
+    if isinstance(mode, str) and mode in ARBITRATIONS:
+        return mode
+    if isinstance(mode, str) and ":" in mode:
+        prefix, _, arg = mode.partition(":")
+        if prefix in ARBITRATION_FAMILIES:
+            _family(prefix).check(arg)  # type: ignore[attr-defined]
+            return mode
+    families = ", ".join(f"'{p}:...'" for p in ARBITRATION_FAMILIES)
+    raise ConfigError(
+        f"arbitration mode: expected one of {tuple(ARBITRATIONS)} or {families}, got {mode!r}"
+    )
+
+
+def is_arbitration_mode(mode: object) -> bool:
+    """Whether :func:`check_arbitration_mode` accepts ``mode``."""
+    try:
+        check_arbitration_mode(mode)
+    except ConfigError:
+        return False
+    return True
+
+
 def make_arbitration(config: ArbitrationConfig | None = None) -> Arbitration:
     """The policy named by ``config.mode`` (the default configuration if omitted)."""
     config = config if config is not None else ArbitrationConfig()
-    return ARBITRATIONS[config.mode](config)
+    if config.mode in ARBITRATIONS:
+        return ARBITRATIONS[config.mode](config)
+    prefix, _, arg = config.mode.partition(":")
+    return _family(prefix)(config, arg)

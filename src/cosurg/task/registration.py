@@ -9,14 +9,19 @@ from __future__ import annotations
 
 ENV_ID = "cosurg/TrajectoryFollow-v0"
 """Gymnasium id of :class:`cosurg.task.env.TrajectoryFollowEnv`."""
+ARBITRATION_ENV_ID = "cosurg/Arbitration-v0"
+"""Gymnasium id of :class:`cosurg.task.arbitration_env.ArbitrationEnv`."""
 
 
 def register() -> None:
-    """Register ``cosurg/TrajectoryFollow-v0`` with Gymnasium; idempotent."""
+    """Register ``cosurg/TrajectoryFollow-v0`` and ``cosurg/Arbitration-v0``; idempotent."""
     import gymnasium
 
-    if ENV_ID in gymnasium.registry:
-        return
-    # The environment ends its episodes itself (success or time limit), so no
+    # The environments end their episodes themselves (success or time limit), so no
     # TimeLimit wrapper (max_episode_steps) is added.
-    gymnasium.register(id=ENV_ID, entry_point="cosurg.task.env:TrajectoryFollowEnv")
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="cosurg.task.env:TrajectoryFollowEnv")
+    if ARBITRATION_ENV_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=ARBITRATION_ENV_ID, entry_point="cosurg.task.arbitration_env:ArbitrationEnv"
+        )

@@ -1,0 +1,140 @@
+"""RL benchmark (issue #11): PPO on both environments, learning curves and final tables.
+
+    python benchmarks/bench_rl.py                      # both parts
+    python benchmarks/bench_rl.py --part trajectory --steps 300000
+    python benchmarks/bench_rl.py --part arbitration --steps 200000 --out runs/arb.npz
+
+Part ``trajectory``: PPO with Stable-Baselines3's default hyper-parameters on
+``cosurg/TrajectoryFollow-v0`` with no ``env_kwargs`` (4 envs from ``make_vec_env``);
+every ``--eval-every`` steps, 10 deterministic episodes (seeds 1000..1009) and their
+successes, next to the stochastic policy's. Target (issue #11): >= 9/10 deterministic
+successes within 300 k steps.
+
+Part ``arbitration``: PPO (default hyper-parameters) on ``cosurg/Arbitration-v0``, the
+policy exported to ``.npz`` (:func:`cosurg.control.learned.export_sb3`), then the modes
+``none``, ``simple``, ``auto`` and ``learned:FILE`` run through :func:`run_trial` on the
+same held-out participants, paths and seeds: median path error, completion time, success.
+Target: learned median path error below auto's and none's, completion time no worse than
+auto's. Figures are printed as measured.
+
+Requires the ``cosurg[rl]`` extra. Uses one torch thread (the machine has 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _evaluate(model, env_id: str, n: int, deterministic: bool, kwargs: dict) -> tuple[int, float]:
+    import gymnasium as gym
+
+    env = gym.make(env_id, **kwargs)
+    wins, ret = 0, 0.0
+    for i in range(n):
+        obs, _ = env.reset(seed=1000 + i)
+        done = False
+        while not done:
+            a, _ = model.predict(obs, deterministic=deterministic)
+            obs, r, term, trunc, info = env.step(a)
+            ret += float(r)
+            done = term or trunc
+        wins += bool(info["success"])
+    env.close()
+    return wins, ret / n
+
+
+def part_trajectory(steps: int, eval_every: int, seed: int, kwargs: dict) -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import cosurg  # noqa: F401  (registers the environments)
+
+    env_id = "cosurg/TrajectoryFollow-v0"
+    print(f"== TrajectoryFollow: PPO defaults, make_vec_env(n_envs=4), env_kwargs={kwargs}")
+    venv = make_vec_env(env_id, n_envs=4, seed=seed, env_kwargs=kwargs)
+    model = PPO("MlpPolicy", venv, seed=seed, verbose=0)
+    det0, ret0 = _evaluate(model, env_id, 3, True, kwargs)
+    print(
+        f"{'steps':>8} {'det. wins':>9} {'det. return':>11} {'stoch. wins':>11} "
+        f"{'stoch. return':>13} {'wall s':>7}"
+    )
+    print(f"{0:8d} {det0:8d}/3 {ret0:11.2f} {'':>11} {'':>13} {0.0:7.0f}")
+    t0, done = time.perf_counter(), 0
+    first_hit = None
+    while done < steps:
+        model.learn(eval_every, reset_num_timesteps=False, progress_bar=False)
+        done = int(model.num_timesteps)
+        det, dret = _evaluate(model, env_id, 10, True, kwargs)
+        if done >= steps:  # the stochastic policy at the end only (evaluation is costly)
+            sto, sret = _evaluate(model, env_id, 10, False, kwargs)
+            stoch = f"{sto:9d}/10 {sret:13.2f}"
+        else:
+            stoch = f"{'':>11} {'':>13}"
+        print(
+            f"{done:8d} {det:7d}/10 {dret:11.2f} {stoch} {time.perf_counter() - t0:7.0f}",
+            flush=True,
+        )
+        if det >= 9 and first_hit is None:
+            first_hit = done
+    print(
+        f"target >= 9/10 deterministic successes within {steps} steps: "
+        + (f"reached at {first_hit} steps" if first_hit else "NOT reached")
+    )
+    venv.close()
+
+
+def part_arbitration(steps: int, eval_every: int, seed: int, out: Path, n_eval: int) -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import cosurg  # noqa: F401
+    from cosurg.control.learned import export_sb3
+    from cosurg.task.arbitration_env import ARBITRATION_ENV_ID, compare_modes
+
+    print("== Arbitration: PPO defaults, make_vec_env(n_envs=4)")
+    venv = make_vec_env(ARBITRATION_ENV_ID, n_envs=4, seed=seed)
+    model = PPO("MlpPolicy", venv, seed=seed, verbose=0)
+    print(f"{'steps':>8} {'mean return (10 det. episodes)':>30} {'wall s':>7}")
+    t0, done = time.perf_counter(), 0
+    while done < steps:
+        model.learn(eval_every, reset_num_timesteps=False, progress_bar=False)
+        done = int(model.num_timesteps)
+        _, ret = _evaluate(model, ARBITRATION_ENV_ID, 10, True, {})
+        print(f"{done:8d} {ret:30.3f} {time.perf_counter() - t0:7.0f}", flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    export_sb3(model, out, venv.envs[0].unwrapped)
+    print(f"exported the policy to {out}")
+    venv.close()
+    table = compare_modes(
+        ("none", "simple", "auto", f"learned:{out}"), n_participants=n_eval, seed=10_000
+    )
+    print(table)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", choices=("trajectory", "arbitration", "both"), default="both")
+    ap.add_argument("--steps", type=int, default=300_000)
+    ap.add_argument("--eval-every", type=int, default=50_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mode", default=None, help="TrajectoryFollow mode (default: the env's)")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench_rl/arbitration.npz"))
+    ap.add_argument("--n-eval", type=int, default=10, help="held-out participants")
+    args = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    np.set_printoptions(precision=3)
+    kwargs = {} if args.mode is None else {"mode": args.mode}
+    if args.part in ("trajectory", "both"):
+        part_trajectory(args.steps, args.eval_every, args.seed, kwargs)
+    if args.part in ("arbitration", "both"):
+        part_arbitration(args.steps, args.eval_every, args.seed, args.out, args.n_eval)
+
+
+if __name__ == "__main__":
+    main()

@@ -45,7 +45,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.control.arbitration import ARBITRATIONS
+from cosurg.control.arbitration import ARBITRATIONS, check_arbitration_mode
 from cosurg.control.prediction import LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedControlConfig, SharedController
 from cosurg.errors import ConfigError, RobotError
@@ -140,8 +140,7 @@ class TaskConfig:
 
     def shared_control(self, mode: str) -> SharedControlConfig:
         """The controller's settings for one mode."""
-        if mode not in MODES:
-            raise ConfigError(f"task mode: expected one of {MODES}, got {mode!r}")
+        check_arbitration_mode(mode)  # the three MODES, or "learned:FILE"
         return replace(self.shared, arbitration=replace(self.shared.arbitration, mode=mode))
 
     def task_frame(self) -> TaskFrame:
@@ -181,8 +180,7 @@ class TrialSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "reference_mm", _path_array(self.reference_mm, "reference_mm"))
         object.__setattr__(self, "planned_mm", _path_array(self.planned_mm, "planned_mm"))
-        if self.mode not in MODES:
-            raise ConfigError(f"trial mode: expected one of {MODES}, got {self.mode!r}")
+        check_arbitration_mode(self.mode)  # the three MODES, or "learned:FILE"
         for name in ("seed", "device_seed"):
             v = getattr(self, name)
             if v is None and name == "device_seed":

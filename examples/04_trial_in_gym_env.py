@@ -14,12 +14,13 @@ import cosurg  # noqa: F401  (registers the environment)
 env = gym.make("cosurg/TrajectoryFollow-v0", path=1, disturbance=True, mode="auto")
 obs, info = env.reset(seed=0)
 reference = env.unwrapped.task.reference_path.points  # (M, 3) mm
-hand = obs["tool_mm"].copy()
+step_mm = env.unwrapped.max_hand_step_mm  # hand motion at |action| = 1 [mm per period]
 for _ in range(3000):
-    i = int(np.argmin(np.linalg.norm(reference - obs["tool_mm"], axis=1)))
+    tool = info["tool_mm"]
+    i = int(np.argmin(np.linalg.norm(reference - tool, axis=1)))
     aim = reference[min(i + 25, len(reference) - 1)]
-    hand = hand + np.clip(aim - obs["tool_mm"], -0.15, 0.15)  # <= 15 mm/s per axis
-    obs, reward, terminated, truncated, info = env.step(hand)
+    action = np.clip(aim - tool, -0.15, 0.15) / step_mm  # <= 15 mm/s per axis
+    obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
     if terminated or truncated:
         break
 print(f"{'reached the target' if terminated else 'time limit'} after {info['t_s']:.2f} s; "

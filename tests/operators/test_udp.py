@@ -250,7 +250,7 @@ def test_a_restarted_sender_is_accepted_after_the_resync_silence():
 
 
 def test_a_flood_keeps_the_newest_and_counts_the_rest(source):
-    n = 2000
+    n = 250  # within the socket buffer, so the kernel drops none
     with UDPSender(port=source.port) as tx:
         for i in range(n):
             tx.send([float(i), 0.0, 0.0])
@@ -304,7 +304,7 @@ def test_fuzzed_bursts_counters_match_and_only_valid_samples_come_out(dgs):
     try:
         expected, newest = oracle_stream(dgs)
         c = burst(src, dgs)
-        assert c == {**expected, "resyncs": 0}
+        assert c == {**expected, "resyncs": 0, "kernel_dropped": 0}
         s = src.latest()
         if newest is None:
             assert s is None
@@ -317,7 +317,7 @@ def test_fuzzed_bursts_counters_match_and_only_valid_samples_come_out(dgs):
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.lists(datagram, min_size=1, max_size=200), st.randoms(use_true_random=False))
+@given(st.lists(datagram, min_size=1, max_size=120), st.randoms(use_true_random=False))
 def test_fuzzed_stream_read_while_it_arrives_never_returns_a_bad_sample(dgs, rnd):
     """The loop reads while datagrams arrive: every sample it gets is one valid one sent."""
     src = UDPSource(port=0)
@@ -519,3 +519,38 @@ def test_serial_arithmetic_can_accept_a_sequence_number_twice(source):
         got.append((source.latest().seq, source.latest().position_mm[0]))
     assert got == [(0, 0.0), (2**31 - 1, 1.0), (2**32 - 2, 2.0), (0, 3.0)]
     assert source.counters()["stale_seq"] == 0
+
+
+def test_a_flood_beyond_the_socket_buffer_is_counted_as_kernel_dropped():
+    """Receiver thread stopped, 2000 datagrams sent: the kernel keeps what fits in the small
+    buffer and counts the rest; every datagram is either received or kernel_dropped."""
+    import os
+    import threading
+
+    src = UDPSource(port=0)
+    src.open()
+    try:
+        src._stop = True
+        os.write(src._wake[1], b"x")
+        src._thread.join()
+        os.read(src._wake[0], 16)
+        with UDPSender(port=src.port) as tx:
+            for i in range(2000):
+                tx.send([float(i), 0.0, 0.0])
+            src._stop = False
+            src._thread = threading.Thread(target=src._run, daemon=True)
+            src._thread.start()
+            time.sleep(0.2)
+            tx.send([-1.0, 0.0, 0.0])  # queued after the drops: it carries their count
+        deadline = time.monotonic() + 5.0
+        c = src.counters()
+        while c["received"] + c["kernel_dropped"] < 2001 and time.monotonic() < deadline:
+            time.sleep(0.01)
+            c = src.counters()
+        print(f"\nsocket buffer held {c['received'] - 1} of 2000 datagrams")
+        assert c["received"] + c["kernel_dropped"] == 2001
+        assert 50 < c["received"] < 1000 and c["kernel_dropped"] > 1000
+        assert src.latest().position_mm[0] == -1.0
+        assert c["received"] == c["accepted"] + c["flood_dropped"]
+    finally:
+        src.close()

@@ -269,7 +269,7 @@ def check_device_source(src: object, *, wait_s: float = 2.0) -> None:
         src.close()
 
 
-_INFO_COUNTERS = frozenset({"received", "accepted", "resyncs", "read_errors"})
+_INFO_COUNTERS = frozenset({"received", "accepted", "resyncs", "read_errors", "kernel_dropped"})
 """Counters that are not rejection reasons (not part of ``received == accepted + ...``)."""
 
 

@@ -26,7 +26,9 @@ replays and reordered datagrams are dropped, and wrap-around is handled), and
 (the loop always gets the newest; the rest of a flood beyond the loop's rate is counted here;
 so are samples that arrive while nothing reads, e.g. between trials: store the per-trial
 differences, :meth:`~cosurg.operators.live.LiveInput.trial_counters`).
-``received == accepted + sum(rejections)`` at every instant.
+``received == accepted + sum(rejections)`` at every instant. ``kernel_dropped`` (Linux)
+counts datagrams the kernel dropped because the small socket buffer (:data:`RCVBUF_BYTES`)
+was full: they were never received.
 
 A sender that restarts from a low sequence number is accepted again once the stream has
 been silent for ``resync_after_s`` (1 s; counted in ``resyncs``): by then
@@ -101,6 +103,12 @@ REJECTIONS = (
 _PACK = struct.Struct(FORMAT)
 _TIMESPEC = struct.Struct("@qq")  # struct timespec of SCM_TIMESTAMPNS (64-bit Linux)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # 35 on Linux
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # 40 on Linux: kernel drop count
+_U32_NATIVE = struct.Struct("=I")
+RCVBUF_BYTES = 128 * 1024
+"""Socket receive buffer asked for (Linux doubles it: about 300 datagrams). Small on
+purpose: when the receiver falls behind (a flood, a starved thread) the kernel keeps the
+*oldest* datagrams and drops new ones, so the buffer bounds how old the backlog can get."""
 _BATCH = 1024  # datagrams drained per lock acquisition at most
 
 
@@ -212,6 +220,7 @@ class UDPSource:
         self._returned: RawSample | None = None
         self.error: str | None = None
         self._kernel_ts = False
+        self._kernel_dropped = 0
         self._counts = dict.fromkeys(("received", "valid", "resyncs", *REJECTIONS), 0)
 
     @property
@@ -237,11 +246,13 @@ class UDPSource:
             return
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
             self._kernel_ts = False
-            if self._clock is time.monotonic and sys.platform.startswith("linux"):
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self._kernel_ts = True
+            if sys.platform.startswith("linux"):
+                sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+                if self._clock is time.monotonic:
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                    self._kernel_ts = True
             sock.bind((self.host, self._port))
         except OSError as exc:
             sock.close()
@@ -270,7 +281,9 @@ class UDPSource:
         return self._returned
 
     def counters(self) -> dict[str, int]:
-        """received, accepted, resyncs and one count per reason of :data:`REJECTIONS`."""
+        """received, accepted, one count per reason of :data:`REJECTIONS`, resyncs, and
+        kernel_dropped: datagrams the kernel dropped because the socket buffer was full
+        (never received; Linux reports it with the next datagram queued after the drops)."""
         with self._lock:
             c = dict(self._counts)
         valid = c.pop("valid")
@@ -279,6 +292,7 @@ class UDPSource:
             "accepted": valid - c["flood_dropped"],
             **{k: c[k] for k in REJECTIONS},
             "resyncs": c["resyncs"],
+            "kernel_dropped": self._kernel_dropped,
         }
 
     def close(self) -> None:
@@ -315,7 +329,8 @@ class UDPSource:
         unpack_from = _PACK.unpack_from
         clock = self._clock
         kernel_ts = self._kernel_ts
-        anc_size = socket.CMSG_SPACE(16)
+        anc_size = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(4)
+        linux = sys.platform.startswith("linux")
         wall = time.time
         min_wake_s = 1.0 / self.max_rate_hz
         last_wake = -math.inf
@@ -342,7 +357,7 @@ class UDPSource:
                     local[k] = 0
                 for _ in range(_BATCH):
                     try:
-                        if kernel_ts:
+                        if linux:
                             n, anc, _, _ = sock.recvmsg_into([buf], anc_size)
                         else:
                             n = sock.recv_into(buf)
@@ -352,12 +367,15 @@ class UDPSource:
                     except OSError:
                         return  # socket closed under us: close() is running
                     now = clock()
-                    if kernel_ts and anc:
-                        # the kernel's arrival time (wall clock) on the monotonic clock, so a
-                        # datagram that waited in the socket buffer is as old as it really is
-                        _, _, data = anc[0]
-                        sec, nsec = _TIMESPEC.unpack_from(data)
-                        now = min(sec + 1e-9 * nsec - (wall() - now), now)
+                    if linux and anc:
+                        for _, kind, data in anc:
+                            if kind == _SO_TIMESTAMPNS and kernel_ts:
+                                # the kernel's arrival time (wall clock) on the monotonic
+                                # clock: a datagram that waited in the buffer is as old as it is
+                                sec, nsec = _TIMESPEC.unpack_from(data)
+                                now = min(sec + 1e-9 * nsec - (wall() - now), now)
+                            elif kind == _SO_RXQ_OVFL:
+                                self._kernel_dropped = _U32_NATIVE.unpack_from(data)[0]
                     n_drained += 1
                     local["received"] += 1
                     if n != DATAGRAM_SIZE:

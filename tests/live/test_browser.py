@@ -168,3 +168,28 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
                for a in store.answers()}  # fmt: skip
     assert got == {("P03", "auto", 1, "efficiency", 4), ("P03", "auto", 1, "performance", 2)}
     assert (out_dir / "report.html").exists()
+
+
+def test_browser_device_and_the_page_estop(browser, out_dir):
+    vport = _free_port(socket.SOCK_STREAM)
+    proc, url = start_live([
+        "--participant", "P06", "--out", str(out_dir), "--device", "browser", "--protocol",
+        "single", "--mode", "none", "--autostart", "--no-questionnaire", "--port", str(vport),
+    ])  # fmt: skip
+    try:
+        page = _open(browser, url)  # the page connects: the gizmo's stream starts the trial
+        page.get_by_text("is running").wait_for(timeout=120_000)
+        time.sleep(1.0)
+        page.get_by_role("button", name="E-STOP").click(force=True)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    with StudyStore.open(out_dir / "study.db") as store:
+        (row,) = store.trials()
+        stats = store.live_stats(row["id"])
+        rec = store.samples(row["id"])
+    assert row["status"] == "aborted" and stats["abort_reason"] == "page"
+    assert stats["device"] == "browser" and len(rec["t"]) > 10
+    # Nobody dragged the gizmo: the tool stayed at the start.
+    assert np.abs(rec["measured"] - rec["measured"][0]).max() < 1e-6

@@ -308,7 +308,10 @@ def _make_device(cfg: SessionConfig, study: Any) -> tuple[Any, Any]:
     if cfg.device == "udp":
         kw = {"host": cfg.host, "port": cfg.udp_port}
     source = make_device_source(cfg.device, **kw)
-    dev = LiveInput(source, TeleopConfig(motion_scale=study.task_config.motion_scale))
+    teleop = getattr(source, "default_teleop", None)  # the gizmo moves the hand 1:1
+    if teleop is None:
+        teleop = TeleopConfig(motion_scale=study.task_config.motion_scale)
+    dev = LiveInput(source, teleop)
     dev.open()
     return dev, (source if cfg.device == "browser" else None)
 
@@ -372,7 +375,8 @@ def run_session(
         if cfg.viewer:
             viewer = Viewer(frame, tcfg.workspace, slot, host=cfg.host, port=cfg.port)
             if browser_src is not None:
-                viewer.attach_browser_source(browser_src, np.zeros(3))
+                ws = tcfg.workspace
+                viewer.attach_browser_source(browser_src, 0.5 * (ws.lo_mm + ws.hi_mm))
             log(f"cosurg live: open {viewer.url} in a browser")
             if on_url is not None:
                 on_url(viewer.url)

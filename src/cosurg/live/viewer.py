@@ -172,6 +172,8 @@ class Viewer:
         self._pending_q_result: tuple[bool, str] | None = None
         self._phase: dict[str, Any] = {"text": "", "trial": "", "mode": "", "state": "idle"}
         self._browser_source: Any = None
+        self._gizmo: Any = None
+        self._push_gizmo: Any = None
         self._stop = threading.Event()
         self.server = server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host = server.get_host()
@@ -246,23 +248,29 @@ class Viewer:
     def attach_browser_source(self, source: Any, handle_mm: FloatArray) -> None:
         """Add the transform gizmo that drives a :class:`~cosurg.operators.browser.BrowserSource`.
 
-        The gizmo's position, in the task frame [mm], is pushed as the handle position.
+        The gizmo's position in the task frame [mm] is pushed as the handle position; it
+        is put on the start of every trial shown (and pushed, so the stream is fresh).
         """
         self._browser_source = source
         p = self.frame.to_base_m(np.asarray(handle_mm, dtype=np.float64))
         gizmo = self.server.scene.add_transform_controls(
             "/handle", scale=0.04, position=tuple(p), disable_rotations=True
         )
-        t0 = time.perf_counter()
+        self._gizmo = gizmo
+
+        def push() -> None:
+            source.push(self.frame.to_task_mm(np.asarray(gizmo.position, dtype=np.float64)))
+
+        self._push_gizmo = push
 
         @gizmo.on_update
         def _(_event: Any) -> None:
-            pos_mm = self.frame.to_task_mm(np.asarray(gizmo.position, dtype=np.float64))
-            source.push(pos_mm, time.perf_counter() - t0)
+            push()
 
         @self.server.on_client_connect
         def _(_client: Any) -> None:
             source.set_connected(True)
+            push()
 
         @self.server.on_client_disconnect
         def _(_client: Any) -> None:
@@ -446,6 +454,10 @@ class Viewer:
             self._tool.position = tuple(to_m(sc.start_mm))
             self._trail_n = 0
             self._trail.visible = False
+            if self._gizmo is not None:
+                self._gizmo.position = tuple(to_m(sc.start_mm))
+        if self._push_gizmo is not None:
+            self._push_gizmo()
 
     def _status_text(self, t_s: float | None) -> str:
         ph = self._phase

@@ -29,9 +29,10 @@ from cosurg.study.runner import SAMPLE_FIELDS, run_study
 from cosurg.study.store import StudyStore
 from cosurg.task.trajectory_follow import TaskConfig
 
-# A small study: cheap IRL, short trials, the disturbance early enough to happen.
+# A small study: cheap IRL (10 updates: enough for the "learning failed" check of issue 10
+# on paths 1 and 2), short trials, the disturbance early enough to happen.
 SMALL = (
-    "StudyConfig(participants={n}, seed=5, paths=(1, 2), irl=IRLConfig(iterations=5), "
+    "StudyConfig(participants={n}, seed=5, paths=(1, 2), irl=IRLConfig(iterations=10), "
     "curve_episodes_deep=20, curve_episodes_linear=20, "
     "task_config=TaskConfig(time_limit_s={limit}, disturbance_t_s=0.5))"
 )

@@ -100,10 +100,11 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         w_error, w_time, w_smooth: reward weights (module docstring).
         reference_mm: (M, 3) one reference path [mm] instead of the bundled ones.
         planned_mm: (K, 3) its planned path; learned from it if omitted.
-        render_mode: must be None (render the trial with ``TrajectoryFollow-v0``).
+        render_mode: None or ``"rgb_array"`` (the task drawn with matplotlib, as
+            ``TrajectoryFollow-v0``'s ``renderer="matplotlib"``).
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 25}
 
     def __init__(
         self,
@@ -121,12 +122,12 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         planned_mm: ArrayLike | None = None,
         render_mode: str | None = None,
     ) -> None:
-        if render_mode is not None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             from cosurg.task.env import UnsupportedRenderMode
 
             raise UnsupportedRenderMode(
-                f"ArbitrationEnv render_mode: this environment does not render, got "
-                f"{render_mode!r} (render a trial with cosurg/TrajectoryFollow-v0)"
+                f"ArbitrationEnv render_mode: expected None or one of "
+                f"{self.metadata['render_modes']}, got {render_mode!r}"
             )
         if action not in ACTIONS:
             raise ConfigError(f"ArbitrationEnv action: expected one of {ACTIONS}, got {action!r}")
@@ -183,6 +184,9 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self.task: TrajectoryFollowTask | None = None
         self.participant: SimulatedParticipant | None = None
         self._info0: dict[str, Any] = {}
+        self._view: Any = None
+        ws = cfg.workspace
+        self._ws_lo, self._ws_hi = np.asarray(ws.lo_mm, float), np.asarray(ws.hi_mm, float)
 
     # -- episode set-up -------------------------------------------------------------
 
@@ -239,6 +243,8 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
             task.reference_mm, task.start_mm, task.target_mm, self.config.period_s, device_seed
         )
         task.reset(trial_seed, hand0, device_seed)
+        if self._view is not None and self._view.env.task is task:
+            self._view.new_episode()
         self._e = self._l = self._d = 0.0
         self._e1 = self._l1 = self._d1 = 0.0
         self._info0 = {
@@ -284,6 +290,26 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         truncated = task.done and not terminated
         return self._observe(), float(reward), terminated, truncated, self._info(d)
 
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """(480, 640, 3) uint8 frame of the trial in ``"rgb_array"``; None otherwise."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode, e.g. "
+                f'gym.make("{ARB_ID}", render_mode="rgb_array")'
+            )
+            return None
+        if self.task is None:
+            raise ConfigError("ArbitrationEnv render: call reset() first")
+        from cosurg.task.env import _MplView
+
+        if self._view is None or self._view.env.task is not self.task:
+            if self._view is not None:
+                self._view.close()
+            self._view = _MplView(_Shown(self), interactive=False)  # type: ignore[arg-type]
+            self._view.new_episode()
+        self._view.points.append(np.array(self.task.tool_mm))
+        return self._view.draw()  # type: ignore[no-any-return]
+
     def record(self) -> TrialRecord:
         """The per-tick record of the current episode."""
         if self.task is None:
@@ -291,7 +317,26 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         return self.task.record()
 
     def close(self) -> None:
+        if self._view is not None:
+            self._view.close()
+            self._view = None
         for task in self._tasks.values():
             task.close()
         self._tasks.clear()
         super().close()
+
+
+ARB_ID = "cosurg/Arbitration-v0"
+
+
+class _Shown:
+    """What the matplotlib view of :mod:`cosurg.task.env` reads, for this env."""
+
+    def __init__(self, env: ArbitrationEnv) -> None:
+        assert env.task is not None
+        self.env, self.task, self._lo, self._hi = env, env.task, env._ws_lo, env._ws_hi
+
+    def _info(self) -> dict[str, Any]:
+        task = self.task
+        return {"rule_set": None, "t_s": task.time_s, "alpha": float(task.controller.alpha),
+                "distance_to_path_mm": self.env._distance()}

@@ -136,7 +136,8 @@ def main(seconds: float = 3.0) -> dict[str, float]:
     n_flood = c1["received"] - c0["received"]
     print(
         f"flood: {n_flood / (seconds + 1.0):.0f} datagrams/s received, "
-        f"{c1['flood_dropped'] - c0['flood_dropped']} flood_dropped"
+        f"{c1['flood_dropped'] - c0['flood_dropped']} flood_dropped, "
+        f"{c1['kernel_dropped'] - c0['kernel_dropped']} kernel_dropped"
     )
     print(f"  loop period error under flood [us] {pct(errs)}")
     print(f"  sender -> seen by the loop [us]    {pct(lat_seen)}")

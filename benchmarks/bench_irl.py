@@ -96,10 +96,15 @@ def shapes() -> None:
     print("repro mean <= 0.3 mm, max <= 0.8 mm); inf: none failed up to ratio 7.6")
     rows = [run(d, algo, m) for d in all_demos() for algo in ("deep", "linear") for m in METHODS]
     table = smallest_failing(rows)
+    route = smallest_failing(rows, route_only=True)
     for algo in ("deep", "linear"):
         before, after = table[(algo, "old")], table[(algo, "new")]
+        rb, ra = route[(algo, "old")], route[(algo, "new")]
         n_fail = sum(1 for r in rows if r.algo == algo and r.method == "new" and not r.ok)
-        print(f"  {algo:>6}: before {before:.2f}, after {after:.2f} ({n_fail} shapes fail after)")
+        print(
+            f"  {algo:>6}: route only: before {rb:.2f}, after {ra:.2f}; route + reproduction: "
+            f"before {before:.2f}, after {after:.2f} ({n_fail} shapes fail after)"
+        )
     for r in rows:
         if r.method == "new" and not r.ok:
             print(f"    fails after: {r.name} (ratio {r.ratio:.2f}) {r.algo}: match {r.match:.2f}, "

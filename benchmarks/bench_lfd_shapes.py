@@ -39,8 +39,14 @@ class Row:
     wall_s: float
 
     @property
+    def route_ok(self) -> bool:
+        """The route is reproduced: target reached, >= 95 % of the demonstrated cells."""
+        return self.reached and self.match >= 0.95
+
+    @property
     def ok(self) -> bool:
-        return self.reached and self.match >= 0.95 and self.mean_mm <= 0.3 and self.max_mm <= 0.8
+        """The route, and the planned path within 0.3 mm (mean) and 0.8 mm (max)."""
+        return self.route_ok and self.mean_mm <= 0.3 and self.max_mm <= 0.8
 
 
 def run(demo: Demonstration, algo: str, method: str) -> Row:
@@ -63,13 +69,16 @@ def all_demos(families: tuple[str, ...] = FAMILIES) -> list[Demonstration]:
     return sorted(out, key=ratio)
 
 
-def smallest_failing(rows: list[Row]) -> dict[tuple[str, str], float]:
-    """(algo, method) -> smallest ratio of a failed shape (inf: none failed)."""
+def smallest_failing(rows: list[Row], route_only: bool = False) -> dict[tuple[str, str], float]:
+    """(algo, method) -> smallest ratio of a failed shape (inf: none failed).
+
+    ``route_only``: judge the route (match, reached) alone, not the reproduction error.
+    """
     out: dict[tuple[str, str], float] = {}
     for r in rows:
         key = (r.algo, r.method)
         out.setdefault(key, float("inf"))
-        if not r.ok:
+        if not (r.route_ok if route_only else r.ok):
             out[key] = min(out[key], r.ratio)
     return out
 
@@ -101,8 +110,11 @@ def main() -> None:
                 rows.append(run(demo, algo, method))
                 print_row(rows[-1])
     print("\nsmallest length/distance ratio that fails (inf: none up to the largest tried)")
+    route = smallest_failing(rows, route_only=True)
     for (algo, method), r in sorted(smallest_failing(rows).items()):
-        print(f"  {algo:>6} {method}: {r:.2f}")
+        print(
+            f"  {algo:>6} {method}: route {route[(algo, method)]:.2f}, route + reproduction {r:.2f}"
+        )
 
 
 if __name__ == "__main__":

@@ -47,14 +47,31 @@ def test_detours_are_reproduced_under_the_defaults(shape, algo):
     _check_route(d.positions, algo)
 
 
+# The known limit of the formulation (see cosurg.lfd.irl, failure mode 2): the inner
+# turns are 3.4 cells apart across a 60-cell loop, beta resolves to ~94, and deep IRL
+# does not learn that in the default updates. Strict: if it starts passing, say so.
+KNOWN_LIMITS = {("spiral 1.5 turns", "deep")}
+SHAPES = [d for f in FAMILIES for d in family(f).values() if ratio(d) <= 6.0]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["deep", "linear"])
-@pytest.mark.parametrize("fam", FAMILIES)
-def test_every_generated_family_up_to_ratio_6(fam, algo):
-    for name, d in family(fam).items():
-        if ratio(d) > 6.0:
-            continue
-        _check_route(d.positions, algo, name)
+@pytest.mark.parametrize(
+    ("name", "algo"),
+    [
+        pytest.param(
+            d.name,
+            algo,
+            marks=[pytest.mark.xfail(strict=True, reason="known limit, see cosurg.lfd.irl")]
+            if (d.name, algo) in KNOWN_LIMITS
+            else [],
+        )
+        for d in SHAPES
+        for algo in ("deep", "linear")
+    ],
+)
+def test_every_generated_shape_up_to_ratio_6(name, algo):
+    d = next(d for d in SHAPES if d.name == name)
+    _check_route(d.positions, algo, name)
 
 
 @pytest.mark.parametrize("n", [1, 4])

@@ -145,7 +145,7 @@ def test_truncates_at_the_time_limit_and_rejects_bad_settings():
     cfg = dataclasses.replace(TaskConfig(), time_limit_s=0.1)
     env = ArbitrationEnv(**PATHS, config=cfg)
     env.reset(seed=0)
-    for k in range(10):
+    for _ in range(10):
         *_, term, trunc, _ = env.step(np.zeros(1, np.float32))
     assert trunc and not term
     for kw in ({"action": "x"}, {"max_delta_alpha": 0.0}, {"w_time": -1.0},

@@ -93,7 +93,7 @@ def part_arbitration(steps: int, eval_every: int, seed: int, out: Path, n_eval: 
 
     import cosurg  # noqa: F401
     from cosurg.control.learned import export_sb3
-    from cosurg.task.arbitration_env import ARBITRATION_ENV_ID, compare_modes
+    from cosurg.task.registration import ARBITRATION_ENV_ID
 
     print("== Arbitration: PPO defaults, make_vec_env(n_envs=4)")
     venv = make_vec_env(ARBITRATION_ENV_ID, n_envs=4, seed=seed)
@@ -109,15 +109,99 @@ def part_arbitration(steps: int, eval_every: int, seed: int, out: Path, n_eval: 
     export_sb3(model, out, venv.envs[0].unwrapped)
     print(f"exported the policy to {out}")
     venv.close()
-    table = compare_modes(
-        ("none", "simple", "auto", f"learned:{out}"), n_participants=n_eval, seed=10_000
+    compare_modes(("none", "simple", "auto", f"learned:{out}"), n_participants=n_eval, seed=10_000)
+    tick_cost(out)
+
+
+def compare_modes(modes, n_participants: int, seed: int, paths=(1, 2, 3, 4)) -> dict:
+    """Run every mode on the same held-out participants, paths, disturbances and seeds."""
+    from cosurg.operators.simulated import SimulatedParticipant, sample_participants
+    from cosurg.study.metrics import integrated_path_error, ldlj, speed_profile
+    from cosurg.task.trajectory_follow import TaskConfig, TrialSpec, bundled_path, run_trial
+
+    cfg = TaskConfig()
+    people = sample_participants(n_participants, seed)
+    rows: dict[str, list[tuple[float, float, bool, float]]] = {m: [] for m in modes}
+    for i, params in enumerate(people):
+        for path in paths:
+            ref, plan = bundled_path(path)
+            for dist in (False, True):
+                trial_seed = seed + 1000 * i + 10 * path + int(dist)
+                for mode in modes:
+                    rec = run_trial(
+                        TrialSpec(ref, plan, mode, dist, trial_seed),
+                        SimulatedParticipant(params),
+                        cfg,
+                    )
+                    t = np.concatenate([[0.0], rec.t + rec.period_s])
+                    pos = np.concatenate([ref[:1], rec.measured])
+                    err = integrated_path_error(pos, t, ref).time_mm_s
+                    sm = ldlj(speed_profile(pos, t), rec.period_s)
+                    rows[mode].append((err, rec.completion_time_s, rec.success, sm))
+    print(
+        f"\n{n_participants} held-out participants x {len(paths)} paths x disturbance off/on, "
+        "same seeds for every mode:"
     )
-    print(table)
+    print(
+        f"{'mode':<40} {'median path error [mm s]':>24} {'median time [s]':>15} "
+        f"{'success':>8} {'median LDLJ':>11}"
+    )
+    for mode, r in rows.items():
+        a = np.array(r, dtype=float)
+        print(
+            f"{mode:<40} {np.median(a[:, 0]):24.3f} {np.nanmedian(a[:, 1]):15.2f} "
+            f"{int(a[:, 2].sum()):4d}/{len(a):<3d} {np.median(a[:, 3]):11.2f}",
+            flush=True,
+        )
+    return rows
+
+
+def tick_cost(policy_file: Path, n: int = 20_000) -> None:
+    """Cost of one learned-arbitration update vs the fuzzy one, and allocations."""
+    import tracemalloc
+
+    from cosurg.control.arbitration import ArbitrationConfig, make_arbitration
+
+    rng = np.random.default_rng(0)
+    inputs = list(
+        zip(
+            rng.uniform(0, 180, n).tolist(),
+            rng.uniform(0, 10, n).tolist(),
+            rng.uniform(0, 2, n).tolist(),
+            strict=True,
+        )
+    )
+    print("\narbitration update cost (one call per control tick):")
+    for mode in ("auto", f"learned:{policy_file}"):
+        arb = make_arbitration(ArbitrationConfig(mode=mode))
+        alpha = arb.initial_alpha()
+        times = np.empty(n)
+        clock = time.perf_counter_ns
+        for k, (e, l, d) in enumerate(inputs):
+            t0 = clock()
+            alpha = arb.update(alpha, e, l, d)
+            times[k] = clock() - t0
+        tracemalloc.start()
+        base = tracemalloc.get_traced_memory()[0]
+        for e, l, d in inputs[:2000]:
+            alpha = arb.update(alpha, e, l, d)
+        grown = tracemalloc.get_traced_memory()[0] - base
+        tracemalloc.stop()
+        print(
+            f"  {mode:<40} median {np.median(times) / 1e3:6.1f} us, "
+            f"p99 {np.percentile(times, 99) / 1e3:6.1f} us, "
+            f"memory grown over 2000 calls: {grown} B"
+        )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--part", choices=("trajectory", "arbitration", "both"), default="both")
+    ap.add_argument(
+        "--part",
+        choices=("trajectory", "arbitration", "both", "compare"),
+        default="both",
+        help="compare: only the comparison of --out with Table I",
+    )
     ap.add_argument("--steps", type=int, default=300_000)
     ap.add_argument("--eval-every", type=int, default=50_000)
     ap.add_argument("--seed", type=int, default=0)
@@ -134,6 +218,12 @@ def main() -> None:
         part_trajectory(args.steps, args.eval_every, args.seed, kwargs)
     if args.part in ("arbitration", "both"):
         part_arbitration(args.steps, args.eval_every, args.seed, args.out, args.n_eval)
+    if args.part == "compare":
+        compare_modes(("none", "simple", "auto", f"learned:{args.out}"), args.n_eval, 10_000)
+        tick_cost(args.out)
+    if args.part == "compare":
+        compare_modes(("none", "simple", "auto", f"learned:{args.out}"), args.n_eval, 10_000)
+        tick_cost(args.out)
 
 
 if __name__ == "__main__":

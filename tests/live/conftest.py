@@ -31,12 +31,18 @@ COSURG = [sys.executable, "-m", "cosurg.cli"]
 
 @pytest.fixture(scope="session")
 def path_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A cache folder holding the learned path 1 (the LfD pipeline runs once per test run)."""
+    """A cache folder holding the learned path 1: the LfD pipeline runs once per test run,
+    shared by the xdist workers (the first one learns it under a file lock)."""
+    import fcntl
+
     from cosurg.study.paths import learn_paths
     from cosurg.study.protocol import StudyConfig
 
-    cache = tmp_path_factory.mktemp("lfd-cache")
-    learn_paths(StudyConfig(paths=(1,)), cache)
+    root = tmp_path_factory.getbasetemp().parent  # shared by all workers of this run
+    cache = root / "live-lfd-cache"
+    with (root / "live-lfd-cache.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        learn_paths(StudyConfig(paths=(1,)), cache)  # from the cache when it is there
     return cache
 
 

@@ -45,8 +45,8 @@ def _listeners(proto: str, port: int) -> set[str]:
 def _open(browser, url: str):
     page = browser.new_page(viewport={"width": 1280, "height": 720})
     page.goto(url)
-    page.wait_for_selector("canvas", timeout=60_000)
-    page.get_by_text("cosurg").first.wait_for(timeout=60_000)
+    page.wait_for_selector("canvas", timeout=180_000)
+    page.get_by_text("cosurg").first.wait_for(timeout=180_000)
     close = page.locator(".mantine-Notification-closeButton")  # viser's software-WebGL notice
     try:
         close.first.click(timeout=10_000, force=True)
@@ -59,12 +59,19 @@ def _shot(page) -> bytes:
     return page.screenshot(timeout=120_000)
 
 
-def _diff(a: bytes, b: bytes) -> float:
+def _changed_pixels(a: bytes, b: bytes) -> int:
+    """Pixels of the 3-D view whose grey level changed by more than 25 of 255."""
     from PIL import Image
 
     ia = np.asarray(Image.open(io.BytesIO(a)).convert("L").crop(SCENE), dtype=np.float64)
     ib = np.asarray(Image.open(io.BytesIO(b)).convert("L").crop(SCENE), dtype=np.float64)
-    return float(np.abs(ia - ib).mean())
+    return int(np.count_nonzero(np.abs(ia - ib) > 25.0))
+
+
+def _exit(proc, timeout: float = 60) -> tuple[int, str]:
+    """Wait for ``proc``; its exit code and the rest of its output."""
+    out, _ = proc.communicate(timeout=timeout)
+    return proc.returncode, out
 
 
 def _wait(pred, timeout: float, what: str) -> None:
@@ -110,9 +117,11 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir
         state["x"] = 100.0
         time.sleep(1.0)
         after = _shot(page)
-        assert _diff(before, after) > 0.5  # the tool, its trail and the PSM moved
+        # The tool (20 mm), its trail and the PSM moved: many pixels changed.
+        assert _changed_pixels(before, after) > 300
         state["estop"] = True  # the device's e-stop bit ends the trial (aborted, kept)
-        assert proc.wait(timeout=60) == 0
+        code, out = _exit(proc)
+        assert code == 0, out
     finally:
         state["run"] = False
         sender.close()
@@ -159,7 +168,8 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
             )
         page.get_by_role("button", name="Submit answers").click(force=True)
         page.get_by_text("Thank you").first.wait_for(timeout=30_000)
-        assert proc.wait(timeout=60) == 0
+        code, out = _exit(proc)
+        assert code == 0, out
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -178,10 +188,11 @@ def test_browser_device_and_the_page_estop(browser, out_dir):
     ])  # fmt: skip
     try:
         page = _open(browser, url)  # the page connects: the gizmo's stream starts the trial
-        page.get_by_text("is running").wait_for(timeout=120_000)
+        page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
         time.sleep(1.0)
         page.get_by_role("button", name="E-STOP").click(force=True)
-        assert proc.wait(timeout=60) == 0
+        code, out = _exit(proc)
+        assert code == 0, out
     finally:
         if proc.poll() is None:
             proc.kill()

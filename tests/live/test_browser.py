@@ -74,6 +74,11 @@ def _exit(proc, timeout: float = 60) -> tuple[int, str]:
     return proc.returncode, out
 
 
+def store_stats(out_dir: Path, trial_id: int) -> object:
+    with StudyStore.open(out_dir / "study.db") as store:
+        return store.live_stats(trial_id)
+
+
 def _wait(pred, timeout: float, what: str) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -96,6 +101,10 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir
     state = {"x": 0.0, "estop": False, "run": True}
 
     def stream() -> None:  # 200 Hz, the handle at (x, 0, 0) mm in the device frame
+        try:  # a steady stream on a loaded machine (a 30 ms gap is a dropout)
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+        except (AttributeError, OSError):
+            pass
         while state["run"]:
             sender.send((state["x"], 0.0, 0.0), estop=state["estop"])
             time.sleep(0.005)
@@ -133,6 +142,7 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir
     # Aborted by the e-stop bit, or done at the time limit if the screenshots were slow.
     assert row["status"] in ("aborted", "done")
     m = rec["measured"][~rec["held"]]
+    assert len(m) > 10, (row["status"], len(rec["t"]), store_stats(out_dir, row["id"]))
     # Motion scale 0.2: 100 mm of handle -> 20 mm of tool along +x, straight.
     assert m[:, 0].max() - m[:, 0].min() == pytest.approx(20.0, abs=0.5)
     assert np.ptp(m[:, 1]) < 0.05 and np.ptp(m[:, 2]) < 0.05

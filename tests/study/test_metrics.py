@@ -46,31 +46,44 @@ def test_min_jerk_constant_value():
 
 @pytest.mark.parametrize(("duration_s", "distance_mm"), [(0.8, 10.0), (1.5, 40.0), (6.0, 120.0)])
 def test_ldlj_min_jerk_raw(duration_s, distance_mm):
-    fs = 1000.0
+    # The standard formula (T = N dt, rectangle sum over interior samples) is O(dt/T)
+    # off the continuous value: within 1e-3 at 10 kHz for T >= 0.8 s.
+    fs = 10000.0
     v = min_jerk_speed(duration_s, distance_mm, fs)
-    assert ldlj(v, 1.0 / fs, lowpass_hz=None) == pytest.approx(LDLJ_MIN_JERK, abs=1e-3)
+    assert ldlj(v, 1.0 / fs) == pytest.approx(LDLJ_MIN_JERK, abs=1e-3)
 
 
-def test_ldlj_min_jerk_default_filter_keeps_value():
-    # The default 5 Hz zero-phase filter must not change a >= 2 s voluntary reach.
-    for fs in (100.0, 1000.0):
-        v = min_jerk_speed(3.0, 50.0, fs)
-        assert ldlj(v, 1.0 / fs) == pytest.approx(LDLJ_MIN_JERK, abs=1e-3)
+def test_ldlj_matches_toolbox_gaussian_example():
+    # Balasubramanian et al.'s smoothness toolbox: log_dimensionless_jerk of
+    # exp(-5 t^2), t = arange(-1, 1, 0.01) (fs = 100 Hz) is -5.81636.
+    t = np.arange(-1.0, 1.0, 0.01)
+    assert ldlj(np.exp(-5.0 * t**2), 0.01) == pytest.approx(-5.81636, abs=1e-4)
+    # The old variant (a 5 Hz low-pass by default) gave -5.8108: the default is unfiltered.
+    assert ldlj(np.exp(-5.0 * t**2), 0.01, lowpass_hz=5.0) != pytest.approx(-5.81636, abs=1e-3)
+
+
+def test_ldlj_5hz_filter_keeps_value():
+    # The study's 5 Hz zero-phase filter must not change a >= 3 s voluntary reach.
+    fs = 1000.0
+    v = min_jerk_speed(3.0, 50.0, fs)
+    assert ldlj(v, 1.0 / fs, lowpass_hz=5.0) == pytest.approx(LDLJ_MIN_JERK, abs=1e-3)
 
 
 def test_ldlj_sine_squared_closed_form():
     # v = V sin²(πt/T): v'' = V (2π²/T²) cos(2πt/T), ∫_0^T (v'')² dt = 2π⁴ V²/T³,
     # so LDLJ = -ln(T³/V² · 2π⁴ V²/T³) = -ln(2π⁴) for any V, T.
-    duration_s, fs = 2.5, 2000.0
+    # The sampled formula uses T = N dt = duration + dt: the continuous value with that
+    # T is expected - 3 ln((duration + dt) / duration); the rest is O(dt²).
+    duration_s, fs = 2.5, 20000.0
     t = np.linspace(0.0, duration_s, round(duration_s * fs) + 1)
     v = 7.0 * np.sin(np.pi * t / duration_s) ** 2
-    expected = -math.log(2.0 * math.pi**4)
-    assert ldlj(v, 1.0 / fs, lowpass_hz=None) == pytest.approx(expected, abs=1e-4)
+    expected = -math.log(2.0 * math.pi**4) - 3.0 * math.log1p(1.0 / (fs * duration_s))
+    assert ldlj(v, 1.0 / fs) == pytest.approx(expected, abs=1e-4)
 
 
 def test_ldlj_truncated_gaussian_against_quad():
     sigma, half = 0.3, 1.0
-    fs = 2000.0
+    fs = 20000.0
     t = np.linspace(-half, half, round(2 * half * fs) + 1)
     v = np.exp(-(t**2) / (2 * sigma**2))
 
@@ -78,8 +91,9 @@ def test_ldlj_truncated_gaussian_against_quad():
         return (x**2 / sigma**4 - 1.0 / sigma**2) * math.exp(-(x**2) / (2 * sigma**2))
 
     jerk_int, _ = quad(lambda x: d2v(x) ** 2, -half, half, epsabs=1e-12)
-    expected = -math.log((2 * half) ** 3 / 1.0**2 * jerk_int)
-    assert ldlj(v, 1.0 / fs, lowpass_hz=None) == pytest.approx(expected, abs=1e-4)
+    n_dt = (t.shape[0]) / fs  # T = N dt, the toolbox's convention
+    expected = -math.log(n_dt**3 / 1.0**2 * jerk_int)
+    assert ldlj(v, 1.0 / fs) == pytest.approx(expected, abs=1e-4)
 
 
 @settings(max_examples=25, deadline=None)
@@ -93,7 +107,7 @@ def test_ldlj_dimensionless(scale, duration_s):
     assert ldlj(scale * v, 1.0 / fs, lowpass_hz=None) == pytest.approx(
         ldlj(v, 1.0 / fs, lowpass_hz=None), abs=1e-9
     )
-    assert ldlj(v, 1.0 / fs, lowpass_hz=None) == pytest.approx(LDLJ_MIN_JERK, abs=2e-3)
+    assert ldlj(v, 1.0 / fs, lowpass_hz=None) == pytest.approx(LDLJ_MIN_JERK, abs=5e-3)
 
 
 def test_ldlj_tremor_lowers_and_filter_recovers():
@@ -107,7 +121,7 @@ def test_ldlj_tremor_lowers_and_filter_recovers():
     tremor = 0.02 * np.sin(2 * np.pi * 10.0 * t[:, None] + phase[None, :])
     clean = ldlj(speed_profile(reach, t), 1 / fs, lowpass_hz=None)
     raw = ldlj(speed_profile(reach + tremor, t), 1 / fs, lowpass_hz=None)
-    filtered = ldlj(speed_profile(reach + tremor, t), 1 / fs)
+    filtered = ldlj(speed_profile(reach + tremor, t), 1 / fs, lowpass_hz=5.0)
     # Looser than the analytic-speed tests: the one-sided speed difference at t = 0 is
     # O(h²) off zero, and the end-point second difference amplifies it by 1/h².
     assert clean == pytest.approx(LDLJ_MIN_JERK, abs=1e-2)
@@ -315,7 +329,7 @@ def test_trial_outcome_nulls_only_undefined_metrics() -> None:
     from cosurg.study.metrics import UndefinedMetricError
     from cosurg.study.outcome import trial_outcome
 
-    task = SimpleNamespace(period_s=0.01, target_radius_mm=1.0)
+    task = SimpleNamespace(period_s=0.01, target_radius_mm=1.0, motion_scale=0.2)
     ref = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]])
     # The tool never moves: LDLJ and SPARC are undefined (NaN); the rest is computed.
     still = trial_outcome(_record(np.zeros((50, 3))), ref, task)
@@ -333,3 +347,35 @@ def test_trial_outcome_nulls_only_undefined_metrics() -> None:
     assert not isinstance(err.value, UndefinedMetricError)
     with pytest.raises(UndefinedMetricError):
         ldlj(np.zeros(20), 0.01)
+
+
+def test_trial_outcome_prediction_error_in_hand_frame_and_study_lowpass() -> None:
+    """The hand-frame error is the task-frame one before motion scaling (÷ scale), and
+    the LDLJ uses the low-pass that is passed (the study's named setting) or none."""
+    from cosurg.study.outcome import trial_outcome
+
+    n = 300
+    t = np.arange(n) * 0.01
+    tau = (t + 0.01) / (n * 0.01)
+    x = 20.0 * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    measured = np.stack([x, 0.05 * np.sin(2 * np.pi * 10.0 * t), 0 * t], axis=1)
+    hand = measured.copy()
+    pred = np.zeros((n, 2, 3))
+    pred[:, :, :] = hand[:, None, :]
+    pred[:, :, 1] += 0.1  # every prediction 0.1 mm off in y (plus the motion ahead)
+    rec = SimpleNamespace(
+        t=t, measured=measured, success=False, disturbance_vector_mm=np.zeros(3), hand=hand,
+        predicted_hand=pred, alpha=np.zeros(n), rule=np.zeros(n, np.int8),
+    )  # fmt: skip
+    ref = np.array([[0.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
+    task = SimpleNamespace(period_s=0.01, target_radius_mm=1.0, motion_scale=0.25)
+    raw = trial_outcome(rec, ref, task)
+    filt = trial_outcome(rec, ref, task, ldlj_lowpass_hz=5.0)
+    expected_task = prediction_error(pred, hand)
+    assert raw["prediction_error_mm"] == pytest.approx(expected_task, rel=1e-12)
+    assert raw["prediction_error_hand_mm"] == pytest.approx(expected_task / 0.25, rel=1e-12)
+    p = np.vstack([ref[:1], measured])
+    speed = speed_profile(p, np.concatenate([[0.0], t + 0.01]))
+    assert raw["ldlj"] == pytest.approx(ldlj(speed, 0.01), abs=1e-12)
+    assert filt["ldlj"] == pytest.approx(ldlj(speed, 0.01, lowpass_hz=5.0), abs=1e-12)
+    assert filt["ldlj"] > raw["ldlj"] + 0.5  # the 10 Hz wobble is what the filter removes

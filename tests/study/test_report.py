@@ -70,7 +70,8 @@ def make_trials(seed: int = 0, auto_shift_task2: float = -40.0) -> list[dict[str
                             "path_error_mm2": 2.0 * pe + rng.normal(0.0, 3.0),
                             "ldlj": -8.0 + rng.normal(0.0, 0.5),
                             "sparc": -2.0 + rng.normal(0.0, 0.1),
-                            "prediction_error_mm": 0.8 + rng.normal(0.0, 0.05),
+                            "prediction_error_hand_mm": (phand := 0.8 + rng.normal(0.0, 0.05)),
+                            "prediction_error_mm": 0.2 * phand,
                             "alpha_mean": 0.4 if mode == "auto" else 0.0,
                             "alpha_share_above_half": 0.2 if mode == "auto" else 0.0,
                             "rule_switches": 3 if mode == "auto" else 0,
@@ -289,9 +290,11 @@ def test_findings_table_is_decided_from_the_numbers(report: tuple[str, _Doc]) ->
 
 def test_prediction_error_and_nan_counts(report: tuple[str, _Doc]) -> None:
     _, doc = report
-    pe = np.array([r["prediction_error_mm"] for r in make_trials() if r["task"] == 1])
-    expected = f"{pe.mean():.3g} ± {pe.std(ddof=1):.3g} mm (n = {pe.size})"
-    assert expected in doc.sections["prediction"]
+    for key in ("prediction_error_hand_mm", "prediction_error_mm"):  # both frames shown
+        pe = np.array([r[key] for r in make_trials() if r["task"] == 1])
+        expected = f"{pe.mean():.3g} ± {pe.std(ddof=1):.3g} mm (n = {pe.size})"
+        assert expected in doc.sections["prediction"]
+    assert "in the hand frame, before motion scaling" in doc.sections["prediction"]
     # Two auto trials of task 1 have no completion time; the others all have one.
     assert "2 of 20" in doc.sections["statistics"]
     assert doc.sections["statistics"].count("0 of 20") == 5

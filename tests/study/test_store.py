@@ -246,7 +246,7 @@ def test_older_schema_is_refused_in_one_line(tmp_path: Path) -> None:
         StudyStore.open(old)
     msg = str(err.value)
     assert "\n" not in msg and "schema version 1" in msg and "older cosurg" in msg
-    assert f"reads version {SCHEMA_VERSION}" in msg and SCHEMA_VERSION == 2
+    assert f"reads version {SCHEMA_VERSION}" in msg and SCHEMA_VERSION == 3
 
 
 def test_live_session_columns(tmp_path: Path) -> None:

@@ -133,7 +133,7 @@ def representative_trial(rep: Representative) -> Figure:
     ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=5, fontsize=8)
 
     ax3 = fig.add_subplot(gs[1], projection="3d")
-    ax3.plot(*reference.T, ":", color="k", lw=1.2, label="reference (demonstration)")
+    ax3.plot(*reference.T, ":", color="k", lw=1.2, label="reference (path shown)")
     ax3.plot(*planned.T, "-", color="C0", lw=1.5, label="planned (LfD + smoothing)")
     ax3.plot(*measured.T, "-", color="C1", lw=1.2, label="shared control (measured tool)")
     ax3.scatter(*planned[-1], color="C3", marker="*", s=100, depthshade=False)

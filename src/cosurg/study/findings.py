@@ -146,7 +146,7 @@ FINDINGS: tuple[FindingSpec, ...] = (
         comparison="within_sd",
         threshold=(1.0,),
         criterion="this run's mean within the paper's mean ± {t0:g} SD, [{lo:.3g}, {hi:.3g}] mm",
-        metric="prediction_error_mm",
+        metric="prediction_error_hand_mm",
     ),
     FindingSpec(
         name="path_error_auto_vs_none",
@@ -283,14 +283,19 @@ class StudyNumbers:
             left out; quantity ``convergence_episode`` or ``success_rate``.
         curvature_mm: ``conv_cubic``, ``cubic``, ``linear`` -> (n_paths,) minimum
             curvature radii [mm].
-        prediction_error_mm: (n,) LMS prediction errors of the task-1 trials [mm].
+        prediction_error_hand_mm: (n,) LMS prediction errors of the task-1 trials in
+            the hand frame, before motion scaling [mm] (the paper's 0.86 mm is of the
+            "human inputs to the interface").
         stats: (task, metric) -> the mode statistics of that task and metric.
+        horizon: m, the prediction horizon the errors average over (k = 1..m), or
+            None if not known.
     """
 
     irl: Mapping[IRLKey, FloatArray]
     curvature_mm: Mapping[str, FloatArray]
-    prediction_error_mm: FloatArray
+    prediction_error_hand_mm: FloatArray
     stats: Mapping[tuple[str, str], MetricSummary]
+    horizon: int | None = None
 
     @classmethod
     def from_study(
@@ -298,6 +303,7 @@ class StudyNumbers:
         paths: Mapping[int, LearnedPath],
         trials: Sequence[Mapping[str, Any]],
         stats: Iterable[MetricSummary],
+        horizon: int | None = None,
     ) -> StudyNumbers:
         """The numbers of a study's learned paths, trial rows and statistics."""
         order = sorted(paths)
@@ -321,8 +327,9 @@ class StudyNumbers:
         return cls(
             irl=irl,
             curvature_mm=curvature,
-            prediction_error_mm=trial_values(trials, "prediction_error_mm", task=1),
+            prediction_error_hand_mm=trial_values(trials, "prediction_error_hand_mm", task=1),
             stats={(str(s.task), s.metric): s for s in stats},
+            horizon=horizon,
         )
 
 
@@ -384,13 +391,18 @@ def _sd_band(spec: FindingSpec) -> tuple[float, float]:
 
 
 def _within_sd(spec: FindingSpec, n: StudyNumbers) -> Outcome:
-    pe = n.prediction_error_mm
+    pe = n.prediction_error_hand_mm
     if not pe.size:
         return "not testable", "no prediction errors in task 1"
     lo, hi = _sd_band(spec)
     mean_pe, sd = mean_sd(pe)
     verdict: Verdict = "reproduced" if lo <= mean_pe <= hi else "not reproduced"
-    text = f"{fmt_num(mean_pe)} ± {fmt_num(sd)} mm (mean ± SD over {pe.size} task-1 trials)"
+    k = "k = 1..m" if n.horizon is None else f"k = 1..{n.horizon}"
+    text = (
+        f"{fmt_num(mean_pe)} ± {fmt_num(sd)} mm in the hand frame, before motion scaling "
+        f"(mean ± SD over {pe.size} task-1 trials; each trial's mean over the "
+        f"predictions {k} ticks ahead)"
+    )
     if mean_pe < lo:
         text += "; below the paper's range, i.e. a more accurate prediction than the paper's"
     return verdict, text

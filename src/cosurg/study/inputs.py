@@ -53,7 +53,7 @@ class Representative:
         rule: (T,) int rule set (0 conservative, 1 moderate, 2 aggressive).
         measured: (T, 3) measured tool positions [mm].
         hand: (T, 3) mapped hand positions [mm].
-        reference_mm: (M, 3) the demonstration shown to the operator [mm].
+        reference_mm: (M, 3) the path shown to the operator [mm] (``task_config.reference``).
         planned_mm: (K, 3) the planned path [mm].
     """
 
@@ -98,7 +98,7 @@ class Representative:
             rule=rec["rule"],
             measured=rec["measured"],
             hand=rec["hand"],
-            reference_mm=path["reference_mm"],
+            reference_mm=config.task_config.shown_path(path["reference_mm"], path["planned_mm"]),
             planned_mm=path["planned_mm"],
         )
 
@@ -114,7 +114,7 @@ class ReportInputs:
         trials: one mapping per trial with participant, task (1 no disturbance, 2
             step disturbance), mode, path (bundled path 1..4), order, success,
             completion_time_s (NaN/None: never reached the target), path_error_mm_s,
-            path_error_mm2, ldlj, sparc, prediction_error_mm, alpha_mean,
+            path_error_mm2, ldlj, sparc, prediction_error_mm, prediction_error_hand_mm, alpha_mean,
             alpha_share_above_half, rule_switches.
         paths: path index -> its :class:`~cosurg.study.paths.LearnedPath` (IRL runs,
             planned path, curvature radii).
@@ -175,7 +175,23 @@ class ReportInputs:
         computed from the trials if that is empty)."""
         if stats is None:
             stats = self.stats or compute_stats(self.trials)
-        return StudyNumbers.from_study(self.paths, self.trials, stats)
+        h = self.task_setting("shared", "horizon")
+        return StudyNumbers.from_study(
+            self.paths, self.trials, stats, horizon=None if h is None else int(h)
+        )
+
+    def task_setting(self, *keys: str) -> Any:
+        """A setting of the study's task configuration by its path (None if not recorded).
+
+        ``task_setting("shared", "horizon")`` is ``study["config"]["task_config"]
+        ["shared"]["horizon"]``.
+        """
+        v: Any = self.study.get("config", {})
+        for k in ("task_config", *keys):
+            if not isinstance(v, Mapping) or k not in v:
+                return None
+            v = v[k]
+        return v
 
 
 # ------------------------------------------------------------------ statistics

@@ -7,7 +7,7 @@ pure and vectorised over samples.
   over time (mm·s) and over the executed arc length (mm²).
 - :func:`completion_time`: time from the start to the first entry into the target sphere.
 - :func:`ldlj`: log dimensionless jerk of the speed profile (Balasubramanian et al. 2015),
-  after a stated low-pass filter.
+  the toolbox's standard formula, with an optional stated low-pass filter.
 - :func:`sparc`: spectral arc length of the speed profile (Balasubramanian et al. 2015),
   following the authors' reference implementation (github.com/siva82kb/smoothness).
 - :func:`prediction_error`, :func:`alpha_stats`: the LMS prediction error and the
@@ -236,31 +236,36 @@ def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:
     return np.asarray(np.linalg.norm(np.gradient(p, tt, axis=0, edge_order=2), axis=1))
 
 
-def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = 5.0, order: int = 4) -> float:
+def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = None, order: int = 4) -> float:
     """Log dimensionless jerk of a speed profile (Balasubramanian et al. 2015).
 
-    LDLJ = -ln((T^3 / v_peak^2) ∫ (d²v/dt²)² dt), with T = (N - 1) dt the duration and
-    v_peak = max |v|. It is negative; closer to 0 is smoother. A minimum-jerk reach gives
-    -ln(720 / 1.875²) ≈ -5.322 whatever its duration and amplitude.
+    The standard formula of the authors' smoothness toolbox (``log_dimensionless_jerk``,
+    github.com/siva82kb/smoothness), which it matches to rounding error: for its example
+    v = exp(-5 t²), t in [-1, 1) at 100 Hz, it gives -5.81636.
 
-    Method:
-        1. Low-pass (default on): zero-phase Butterworth of ``order`` at ``lowpass_hz``
-           run forwards and backwards (``sosfiltfilt``: magnitude squared, -6 dB at the
-           cut-off). The signal is padded by even reflection over min(N-1, 3 fs/lowpass_hz)
-           samples: a rest-to-rest profile (v' = 0 at the ends) stays C² across the pad,
-           whereas odd reflection flips v'' and biases LDLJ upwards. The default 5 Hz
-           keeps voluntary motion (it moves the LDLJ of a minimum-jerk reach by < 1e-3
-           for T >= 2 s, < 5e-3 for T = 1 s) and attenuates physiological tremor
-           (8-12 Hz) by >= 40× (gain 0.023 at 8 Hz). LDLJ remains sensitive to tremor
-           even so; pass ``lowpass_hz=None`` for the raw formula on a filtered profile.
-        2. d²v/dt²: three-point central second difference at interior samples,
-           four-point second-order one-sided differences at the two ends.
-        3. ∫ (d²v/dt²)² dt: trapezoid rule over all N samples.
+    LDLJ = -ln((T^3 / v_peak^2) · Σ (d²v/dt²)² dt), where
+
+    * T = N · dt, the number of samples times the period (the toolbox's convention,
+      not the span (N - 1) · dt between the first and last sample);
+    * v_peak = max |v|;
+    * d²v/dt² is the plain second difference (v[i+1] - 2 v[i] + v[i-1]) / dt² at the
+      N - 2 interior samples, summed (rectangle rule) times dt.
+
+    It is negative; closer to 0 is smoother. A minimum-jerk reach tends to
+    -ln(720 / 1.875²) ≈ -5.322 as dt -> 0, whatever its duration and amplitude.
+
+    Optional low-pass (``lowpass_hz``, off by default): a zero-phase Butterworth of
+    ``order`` run forwards and backwards (``sosfiltfilt``: magnitude squared, -6 dB at
+    the cut-off) before the formula, the signal padded by even reflection over
+    min(N-1, 3 fs/lowpass_hz) samples (a rest-to-rest profile stays C² across the
+    pad; odd reflection would flip v'' and bias LDLJ upwards). 5 Hz keeps voluntary
+    motion and attenuates physiological tremor (8-12 Hz) by >= 40× (gain 0.023 at
+    8 Hz). The study passes its cut-off explicitly (``StudyConfig.ldlj_lowpass_hz``).
 
     Args:
         speed: (N,) uniformly sampled speed profile [mm/s], N >= 4, not all zero.
         dt: sample period [s].
-        lowpass_hz: Butterworth cut-off [Hz], < fs/2, or None for no filter.
+        lowpass_hz: Butterworth cut-off [Hz], < fs/2, or None (default) for none.
         order: Butterworth order (applied forwards and backwards).
 
     Returns:
@@ -283,13 +288,9 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = 5.0, order: 
         raise UndefinedMetricError(
             "speed: all zero, LDLJ is undefined for a movement with no motion"
         )
-    d2v = np.empty_like(v)
-    d2v[1:-1] = v[2:] - 2.0 * v[1:-1] + v[:-2]
-    d2v[0] = 2.0 * v[0] - 5.0 * v[1] + 4.0 * v[2] - v[3]
-    d2v[-1] = 2.0 * v[-1] - 5.0 * v[-2] + 4.0 * v[-3] - v[-4]
-    d2v /= h * h
-    duration = (v.shape[0] - 1) * h
-    jerk_int = float(np.trapezoid(d2v * d2v, dx=h))
+    d2v = (v[2:] - 2.0 * v[1:-1] + v[:-2]) / (h * h)
+    duration = v.shape[0] * h
+    jerk_int = float(np.sum(d2v * d2v)) * h
     if jerk_int == 0.0:
         raise UndefinedMetricError("speed: constant profile, LDLJ is undefined (zero jerk)")
     return float(-np.log(duration**3 / v_peak**2 * jerk_int))

@@ -4,7 +4,12 @@ Computed in the trial workers, on the measured tool path: path error against the
 reference (the demonstration shown to the operator), completion time to the target
 radius, LDLJ and SPARC of the tool speed over the trial (a trial ends when the tool
 reaches the target), the LMS prediction error of the hand positions (the record's
-``predicted_hand`` against the hand positions that followed), and the α statistics.
+``predicted_hand`` against the hand positions that followed, averaged over the
+horizon k = 1..m, m = ``task_config.shared.horizon``) in the task frame and in the
+hand frame (before motion scaling: the task-frame error divided by
+``task_config.motion_scale``, the paper's "human inputs to the interface"), and the α
+statistics. The reference is the path shown to the operator
+(:meth:`~cosurg.task.trajectory_follow.TaskConfig.shown_path`).
 
 A metric that is undefined for a trial is NaN (stored as NULL): the documented cases
 are a trial too short for it (speed needs 3 tool positions, LDLJ 4 speed samples,
@@ -15,6 +20,7 @@ record and propagates.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING, Any
 
@@ -41,7 +47,11 @@ def _or_nan(f: Any, *args: Any) -> Any:
 
 
 def trial_outcome(
-    record: TrialRecord, reference_mm: FloatArray, task_config: TaskConfig
+    record: TrialRecord,
+    reference_mm: FloatArray,
+    task_config: TaskConfig,
+    *,
+    ldlj_lowpass_hz: float | None = None,
 ) -> dict[str, Any]:
     """Outcome and metrics of one trial record (the ``trials`` columns).
 
@@ -54,6 +64,8 @@ def trial_outcome(
         record: the trial's record.
         reference_mm: (M, 3) reference path [mm]; its last point is the target.
         task_config: the configuration the trial ran with.
+        ldlj_lowpass_hz: the low-pass cut-off passed to :func:`~cosurg.study.metrics.ldlj`
+            (None: the unfiltered standard formula).
 
     Returns:
         Column -> value; metrics that are undefined for the trial are NaN (None for
@@ -83,12 +95,14 @@ def trial_outcome(
     ldlj = sparc = None
     if p.shape[0] >= 3:  # a speed profile needs three positions
         speed = M.speed_profile(p, t)
-        ldlj = _or_nan(M.ldlj, speed, dt)
+        ldlj = _or_nan(functools.partial(M.ldlj, lowpass_hz=ldlj_lowpass_hz), speed, dt)
         sparc = _or_nan(M.sparc, speed, 1.0 / dt)
     out["ldlj"] = math.nan if ldlj is None else ldlj
     out["sparc"] = math.nan if sparc is None else sparc
     hand = np.asarray(record.hand, dtype=np.float64)
-    out["prediction_error_mm"] = M.prediction_error(record.predicted_hand, hand)
+    pred_err = M.prediction_error(record.predicted_hand, hand)
+    out["prediction_error_mm"] = pred_err
+    out["prediction_error_hand_mm"] = pred_err / float(task_config.motion_scale)
     a = _or_nan(M.alpha_stats, record.alpha, record.rule, record.t)
     out["alpha_mean"] = math.nan if a is None else a.mean
     out["alpha_share_above_half"] = math.nan if a is None else a.share_above_half

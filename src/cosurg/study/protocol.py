@@ -123,6 +123,10 @@ class StudyConfig:
         irl: configuration of the exact IRL runs; the deep one gives the planned path.
         curve_episodes_deep: Q-learning episodes of the sampled deep run (Fig. 6).
         curve_episodes_linear: Q-learning episodes of the sampled linear run (Fig. 6).
+        ldlj_lowpass_hz: cut-off [Hz] of the zero-phase low-pass the study applies to
+            the tool speed before LDLJ (:func:`cosurg.study.metrics.ldlj`), or None for
+            the unfiltered standard formula. 5 Hz keeps voluntary motion and removes
+            the simulated tremor (8-12 Hz), which LDLJ would otherwise mostly measure.
     """
 
     participants: int = 5
@@ -133,8 +137,17 @@ class StudyConfig:
     irl: IRLConfig = field(default_factory=IRLConfig)
     curve_episodes_deep: int = 1000
     curve_episodes_linear: int = 5000
+    ldlj_lowpass_hz: float | None = 5.0
 
     def __post_init__(self) -> None:
+        lp = self.ldlj_lowpass_hz
+        if lp is not None:
+            nyquist = 0.5 / self.task_config.period_s
+            if isinstance(lp, bool) or not isinstance(lp, int | float) or not (0.0 < lp < nyquist):
+                raise ConfigError(
+                    f"ldlj_lowpass_hz: expected None or a value in (0, {nyquist:g}) Hz "
+                    f"(below fs/2), got {lp!r}"
+                )
         object.__setattr__(self, "paths", tuple(int(p) for p in self.paths))
         object.__setattr__(self, "tasks", tuple(int(t) for t in self.tasks))
         if int(self.participants) < 1:

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -190,6 +190,20 @@ pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:.8em;max-height:24
 """
 
 
+_REFERENCE_TEXT = {
+    "planned": "planned (the smoothed LfD path the autonomy follows)",
+    "demonstration": "demonstration (the recorded demonstration the path was learned from)",
+}
+
+
+def _ldlj_lowpass(study: Mapping[str, Any]) -> str:
+    cfg = study.get("config")
+    if not isinstance(cfg, Mapping) or "ldlj_lowpass_hz" not in cfg:
+        return "n/a"
+    v = cfg["ldlj_lowpass_hz"]
+    return "none (standard formula)" if v is None else f"{v:g} (zero-phase Butterworth)"
+
+
 def _section_study(inputs: ReportInputs) -> list[str]:
     s = inputs.study
     simulated = bool(s.get("simulated", True))
@@ -213,7 +227,10 @@ def _section_study(inputs: ReportInputs) -> list[str]:
         ("trials (study)", str(s.get("n_trials", "n/a"))),
         ("trials in this report", str(len(inputs.trials))),
         ("wall time [s]", _num(s["wall_time_s"]) if "wall_time_s" in s else "n/a"),
-    ]
+        ("reference path (shown to the operator; the metrics measure against it)",
+         _REFERENCE_TEXT.get(str(inputs.task_setting("reference")), "n/a")),
+        ("LDLJ low-pass [Hz]", _ldlj_lowpass(s)),
+    ]  # fmt: skip
     known = {"version", "seed", "n_participants", "n_trials", "wall_time_s", "config", "simulated"}
     rows += [(str(k), str(v)) for k, v in s.items() if k not in known]
     out.append(_table(("field", "value"), rows))
@@ -423,11 +440,19 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
 def _section_prediction(inputs: ReportInputs) -> list[str]:
     if not inputs.trials:
         return [_para("No trials in this run.")]
+    pe_hand = trial_values(inputs.trials, "prediction_error_hand_mm", task=1)
     pe = trial_values(inputs.trials, "prediction_error_mm", task=1)
+    m = inputs.task_setting("shared", "horizon")
+    scale = inputs.task_setting("motion_scale")
     out = [
         _para(
-            f"LMS prediction error, task 1 (no disturbance), all modes: {_pm(pe, ' mm')} "
-            "(mean ± SD over trials; the paper: 0.86 ± 0.35 mm)."
+            "LMS prediction error, task 1 (no disturbance), all modes: "
+            f"{_pm(pe_hand, ' mm')} in the hand frame, before motion scaling (the paper: "
+            f"0.86 ± 0.35 mm, of the human inputs to the interface); {_pm(pe, ' mm')} in "
+            f"the task frame (motion scale {scale if scale is not None else 'n/a'}). Each "
+            "trial's error is the mean over its ticks of the distance between the hand "
+            f"position predicted k ticks ahead and the one that followed, k = 1..{m} "
+            "(the horizon m); mean ± SD over trials."
         )
     ]
     rows = []
@@ -438,6 +463,7 @@ def _section_prediction(inputs: ReportInputs) -> list[str]:
                 (
                     _TASKS.get(task, f"Task {task}"),
                     mode,
+                    _pm(trial_values(inputs.trials, "prediction_error_hand_mm", **sel)),
                     _pm(trial_values(inputs.trials, "prediction_error_mm", **sel)),
                     _pm(trial_values(inputs.trials, "alpha_mean", **sel)),
                     _pm(trial_values(inputs.trials, "alpha_share_above_half", **sel)),
@@ -446,7 +472,8 @@ def _section_prediction(inputs: ReportInputs) -> list[str]:
             )
     out.append(
         _table(
-            ("task", "mode", "prediction error [mm]", "mean α", "time share α > 0.5",
+            ("task", "mode", "prediction error, hand frame [mm]",
+             "prediction error, task frame [mm]", "mean α", "time share α > 0.5",
              "rule-set switches"),
             rows,
         )

@@ -150,14 +150,20 @@ def _run_one(
     task_config: Any,
     path: Mapping[str, FloatArray],
     params: Mapping[str, Any],
+    ldlj_lowpass_hz: float | None,
 ) -> tuple[int, dict[str, NDArray[Any]], dict[str, Any]]:
-    """One trial, in a worker: its id, per-tick samples and outcome."""
+    """One trial, in a worker: its id, per-tick samples and outcome.
+
+    The operator is shown, and the metrics measure against, ``task_config.reference``'s
+    path (:meth:`~cosurg.task.trajectory_follow.TaskConfig.shown_path`).
+    """
     from cosurg.operators import ParticipantParams, SimulatedParticipant
     from cosurg.task.trajectory_follow import TrialSpec, run_trial
 
     device = SimulatedParticipant(ParticipantParams(**params))
+    shown = task_config.shown_path(path["reference_mm"], path["planned_mm"])
     spec = TrialSpec(
-        reference_mm=path["reference_mm"],
+        reference_mm=shown,
         planned_mm=path["planned_mm"],
         mode=plan.mode,
         disturbance=plan.disturbance,
@@ -168,7 +174,8 @@ def _run_one(
     finally:
         device.close()
     samples = {name: np.asarray(getattr(record, name)) for name in SAMPLE_FIELDS}
-    return plan.id, samples, trial_outcome(record, path["reference_mm"], task_config)
+    outcome = trial_outcome(record, shown, task_config, ldlj_lowpass_hz=ldlj_lowpass_hz)
+    return plan.id, samples, outcome
 
 
 class _Pool:
@@ -348,7 +355,13 @@ def run_study(
                 stored_paths = store.paths()
                 params = {p["id"]: p["params"] for p in store.participants()}
                 calls = [
-                    (plan, config.task_config, stored_paths[plan.path], params[plan.participant])
+                    (
+                        plan,
+                        config.task_config,
+                        stored_paths[plan.path],
+                        params[plan.participant],
+                        config.ldlj_lowpass_hz,
+                    )
                     for plan in pending
                 ]
                 bar = tqdm(

@@ -77,7 +77,7 @@ __all__ = [
 ]
 
 MAGIC = "cosurg-study"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 BATCH_TICKS = 1024
 
 # Outcome and metric columns of a finished trial (REAL unless listed in _INT_COLUMNS).
@@ -89,6 +89,7 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "ldlj",
     "sparc",
     "prediction_error_mm",
+    "prediction_error_hand_mm",
     "alpha_mean",
     "alpha_share_above_half",
     "rule_switches",

@@ -63,6 +63,8 @@ _G = TypeVar("_G", bound=np.generic)
 
 MODES = tuple(ARBITRATIONS)
 """The three modes of Sec. IV-B: ``"none"``, ``"simple"``, ``"auto"``."""
+REFERENCES = ("planned", "demonstration")
+"""Values of :attr:`TaskConfig.reference`: the path shown to the operator."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,14 @@ class TaskConfig:
         lms: the LMS predictor of eq. (10)-(11).
         workspace: the task box [mm]; the tool is kept inside it.
         box_depth_m: depth of the box's centre below the RCM [m] (task frame placement).
+        reference: the path shown to the operator, and the one the study's metrics
+            measure against: ``"planned"`` (default), the smoothed LfD path the
+            autonomy follows (the paper's "target trajectory", Fig. 7b), or
+            ``"demonstration"``, the recorded demonstration it was learned from. The
+            default is ``"planned"`` because the rule-set thresholds (0.2 / 0.4 mm)
+            and the direction error are distances to the planned path: shown the
+            demonstration, which lies about 1 mm from it, a perfect operator sits in
+            the aggressive rule set and the autonomy pulls them off their own path.
     """
 
     period_s: float = 0.01
@@ -103,8 +113,13 @@ class TaskConfig:
     lms: LMSConfig = dataclasses.field(default_factory=LMSConfig)
     workspace: Workspace = dataclasses.field(default_factory=Workspace)
     box_depth_m: float = BOX_CENTRE_DEPTH_M
+    reference: str = "planned"
 
     def __post_init__(self) -> None:
+        if self.reference not in REFERENCES:
+            raise ConfigError(
+                f"task reference: expected one of {REFERENCES}, got {self.reference!r}"
+            )
         for name in ("period_s", "time_limit_s", "target_radius_mm", "motion_scale"):
             v = getattr(self, name)
             if not (_is_real(v) and math.isfinite(v) and v > 0.0):
@@ -143,6 +158,10 @@ class TaskConfig:
         check_arbitration_mode(mode)  # the three MODES, or "learned:FILE"
         return replace(self.shared, arbitration=replace(self.shared.arbitration, mode=mode))
 
+    def shown_path(self, demonstration_mm: FloatArray, planned_mm: FloatArray) -> FloatArray:
+        """The path shown to the operator, per :attr:`reference`: (M, 3) [mm]."""
+        return planned_mm if self.reference == "planned" else demonstration_mm
+
     def task_frame(self) -> TaskFrame:
         """The task-to-base transform for this workspace."""
         return TaskFrame.under_rcm(self.workspace, self.box_depth_m)
@@ -161,8 +180,9 @@ class TrialSpec:
     """One trial to run.
 
     Attributes:
-        reference_mm: (M, 3) the demonstration shown to the operator [mm]; the start
-            and target are its first and last samples; metrics measure against it.
+        reference_mm: (M, 3) the path shown to the operator [mm] (the study passes
+            ``TaskConfig.shown_path``); the start and target are its first and last
+            samples; metrics measure against it.
         planned_mm: (K, 3) the smoothed LfD path the autonomy follows [mm].
         mode: ``"none"``, ``"simple"`` or ``"auto"``.
         disturbance: whether the step disturbance is applied.

@@ -67,3 +67,24 @@ def test_single_trial_with_a_simulated_participant_is_recorded_as_a_study(out_di
 
     files = export(res.db_path, "csv", out_dir / "csv")
     assert any(f.name == "samples.csv" for f in files)
+
+
+def test_participants_join_one_study_database(out_dir):
+    """A lab runs P01, P02, ... into one --out: each session adds its participant."""
+    common = dict(device="simulated", protocol="single", task=1, mode="none", path=1,
+                  autostart=True, questionnaire=False, viewer=False)  # fmt: skip
+    run_session(SessionConfig("P01", out_dir, **common), log=lambda _s: None)
+    res = run_session(SessionConfig("P03", out_dir, **common), log=lambda _s: None)
+    assert res.n_done == 1
+    with StudyStore.open(res.db_path) as store:
+        assert [(p["id"], p["idx"], p["kind"]) for p in store.participants()] == [
+            ("P01", 0, "live"), ("P03", 2, "live")]
+        rows = store.trials()
+        assert [r["participant"] for r in rows] == ["P01", "P03"]
+        assert len({r["id"] for r in rows}) == 2 and all(r["status"] == "done" for r in rows)
+        # each participant keeps the seed of its own identity in the design
+        assert rows[0]["seed"] != rows[1]["seed"]
+    # Other options make another study: refused, naming what to do.
+    with pytest.raises(ConfigError, match="configuration differs"):
+        run_session(SessionConfig("P04", out_dir, **{**common, "rate_hz": 200.0}),
+                    log=lambda _s: None)  # fmt: skip

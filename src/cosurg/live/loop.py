@@ -255,6 +255,9 @@ def run_live_trial(
     has_status = hasattr(device, "status")
     ctrl = task.controller
     robot = task.robot
+    # A networked arm (crtk-*) holds by itself when its measured_cp goes stale; the
+    # controller then holds too, so its command does not run away from the arm.
+    robot_holds = hasattr(robot, "holding")
     check = should_stop if should_stop is not None else _never
     aborted, reason = False, ""
     k = 0
@@ -274,6 +277,8 @@ def run_live_trial(
                 aborted, reason = True, "device"
                 break
             held = bool(st.held)
+        if robot_holds and robot.holding:
+            held = True
         errors[k] = err
         done = tick(hand, hold=held)
         k += 1

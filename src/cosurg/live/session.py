@@ -199,7 +199,7 @@ def _plans(cfg: SessionConfig, study: Any) -> list[Any]:
     idx = participant_index(cfg.participant)
     plans = [p for p in design(study) if p.participant == f"P{idx + 1}"]
     if cfg.protocol == "single":
-        plans = [replace(p, id=1, order=1) for p in plans if p.mode == cfg.mode]
+        plans = [replace(p, order=1) for p in plans if p.mode == cfg.mode]
     return [replace(p, participant=cfg.participant) for p in plans]
 
 
@@ -212,6 +212,11 @@ def _params(cfg: SessionConfig) -> dict[str, Any]:
         "index": participant_index(cfg.participant),
         **({"single": [cfg.task, cfg.mode, cfg.path]} if cfg.protocol == "single" else {}),
     }
+
+
+def _shared_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The study configuration without the participant count (which grows per session)."""
+    return {k: v for k, v in config.items() if k != "participants"}
 
 
 def _open_store(cfg: SessionConfig, log: Callable[[str], None]) -> tuple[Any, list[Any], Any]:
@@ -228,19 +233,30 @@ def _open_store(cfg: SessionConfig, log: Callable[[str], None]) -> tuple[Any, li
     plans = _plans(cfg, study)
     wanted = json.loads(json.dumps(study.to_dict()))
     if db.exists():
-        if not cfg.resume:
-            raise StoreError(
-                f"{db}: a session already exists here; pass --resume to continue it, "
-                "or choose another --out"
-            )
         store = StudyStore.open(db)
         people = {p["id"]: p for p in store.participants()}
         me = people.get(cfg.participant)
-        if me is None:
+        if _shared_config(store.study()["config"]) != _shared_config(wanted):
+            store.close()
+            raise ConfigError(
+                f"{db}: the stored study configuration differs (rate, robot, seed or protocol "
+                "options changed); use the same options, or another --out"
+            )
+        if me is None:  # a new participant of this study
+            if any(p["kind"] != "live" for p in people.values()):
+                store.close()
+                raise StoreError(f"{db}: a simulated study; choose another --out for live sessions")
+            store.add_participant(
+                cfg.participant, _params(cfg), "live", participant_index(cfg.participant),
+                [asdict(p) for p in plans],
+            )
+            log(f"cosurg live: participant {cfg.participant} added to {db}")
+            return store, plans, study
+        if not cfg.resume:
             store.close()
             raise StoreError(
-                f"{db}: holds participant(s) {sorted(people)}, not {cfg.participant!r}; "
-                "use one --out per participant"
+                f"{db}: participant {cfg.participant} already has a session here; pass "
+                "--resume to continue it, or choose another --participant"
             )
         if me["kind"] != "live" or me["params"].get("protocol") != cfg.protocol:
             store.close()
@@ -248,12 +264,6 @@ def _open_store(cfg: SessionConfig, log: Callable[[str], None]) -> tuple[Any, li
                 f"{db}: participant {cfg.participant} was recorded with "
                 f"{me['kind']} / protocol {me['params'].get('protocol')!r}; cannot resume it "
                 f"with protocol {cfg.protocol!r}"
-            )
-        if store.study()["config"] != wanted:
-            store.close()
-            raise ConfigError(
-                f"{db}: cannot resume, the stored configuration differs (rate, robot or "
-                "protocol options changed)"
             )
         return store, plans, study
     log(f"cosurg live: learning the paths {list(study.paths)} (cached in {out / 'cache'})")

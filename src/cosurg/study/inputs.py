@@ -74,7 +74,10 @@ class Representative:
     @classmethod
     def from_store(cls, store: StudyStore, config: StudyConfig) -> Representative | None:
         """Median-skill participant, auto mode, the disturbance task, first path; or None."""
-        pid = f"P{(config.participants + 1) // 2}"
+        people = [p["id"] for p in store.participants()]
+        if not people:
+            return None
+        pid = people[(len(people) - 1) // 2]  # P3 of P1..P5, as the simulated study
         task = 2 if 2 in config.tasks else config.tasks[0]
         rows = [
             r
@@ -150,13 +153,14 @@ class ReportInputs:
         """
         trials = store.trials(status="done")
         study = store.study()
-        kinds = {p["kind"] for p in store.participants()}
+        people = store.participants()
+        kinds = {p["kind"] for p in people}
         return cls(
             study={
                 "config": study["config"],
                 "seed": study["seed"],
                 "version": study["package_version"],
-                "n_participants": config.participants,
+                "n_participants": len(people),
                 "n_trials": len(trials),
                 "wall_time_s": wall_s,
                 "simulated": kinds <= {"simulated"},

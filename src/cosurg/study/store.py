@@ -481,6 +481,44 @@ class StudyStore:
                 [_sql_value(c, outcome[c]) for c in names] + [status, stats_json, trial_id],
             )
 
+    def add_participant(
+        self,
+        pid: str,
+        params: Mapping[str, Any],
+        kind: str,
+        idx: int,
+        design: Sequence[Mapping[str, Any]],
+    ) -> None:
+        """Add one participant and their trial rows to an existing study, in one transaction.
+
+        A live study grows a participant at a time (``cosurg live`` with the same
+        ``--out``); the paths and the configuration stay the study's.
+
+        Raises:
+            StoreError: the participant or one of the trial ids is already stored, or
+                the kind is unknown.
+        """
+        if kind not in PARTICIPANT_KINDS:
+            raise StoreError(
+                f"participant {pid}: kind {kind!r}; expected one of {PARTICIPANT_KINDS}"
+            )
+        cols = ", ".join(f'"{c}"' for c in DESIGN_COLUMNS)
+        try:
+            with self._transaction() as conn:
+                conn.execute(
+                    "INSERT INTO participants (id, idx, params, kind) VALUES (?, ?, ?, ?)",
+                    (pid, int(idx), json.dumps(dict(params), sort_keys=True), kind),
+                )
+                conn.executemany(
+                    f"INSERT INTO trials ({cols}) VALUES ({', '.join('?' * len(DESIGN_COLUMNS))})",
+                    [tuple(row[c] for c in DESIGN_COLUMNS) for row in design],
+                )
+        except sqlite3.IntegrityError as err:
+            raise StoreError(
+                f"{self.path}: cannot add participant {pid}: already stored, or a trial id "
+                f"or (participant, task, mode, path) collides ({err})"
+            ) from None
+
     def add_answers(self, answers: Iterable[LikertAnswer]) -> None:
         """Store questionnaire answers of real participants, in one transaction.
 

@@ -34,7 +34,7 @@ def test_single_trial_with_a_simulated_participant_is_recorded_as_a_study(out_di
         (row,) = store.trials()
         assert (row["status"], row["task"], row["mode"], row["path"]) == ("done", 2, "auto", 1)
         rec = store.samples(row["id"])
-        ref = store.paths()[1]["reference_mm"]
+        ref = store.paths()[1]["planned_mm"]  # TaskConfig.reference = "planned" (shown)
         stats = json.loads(row["live_stats"])
     n = len(rec["t"])
     assert rec["held"].dtype == np.bool_ and rec["held"].shape == (n,) and not rec["held"].any()

@@ -414,9 +414,8 @@ def run_session(
 
         def make_task(path: int, mode: str, disturbance: bool) -> Any:
             p = paths[path]
-            task = TrajectoryFollowTask(
-                p["reference_mm"], p["planned_mm"], mode, disturbance, tcfg, robot
-            )
+            shown = tcfg.shown_path(p["reference_mm"], p["planned_mm"])  # TaskConfig.reference
+            task = TrajectoryFollowTask(shown, p["planned_mm"], mode, disturbance, tcfg, robot)
             # Warm the tick (compiled kernel dispatch, first-call paths) off the clock.
             task.reset(0, task.start_mm)
             for _ in range(3):
@@ -521,7 +520,10 @@ def run_session(
 
         # ---- trials
         n_done = n_aborted = 0
-        from cosurg.study.outcome import trial_outcome
+        from cosurg.study.outcome import trial_outcome as _outcome
+
+        def trial_outcome(rec: Any, reference: Any, tc: Any) -> dict[str, Any]:
+            return _outcome(rec, reference, tc, ldlj_lowpass_hz=study.ldlj_lowpass_hz)
 
         for plan in pending:
             label = f"Trial {plan.order} of {n_total}"
@@ -544,9 +546,7 @@ def run_session(
 
             _, device_seed = trial_seeds(plan.seed)
             res = run(task, plan.seed, device_seed)
-            _commit(
-                store, plan, res, paths[plan.path]["reference_mm"], tcfg, device, cfg, trial_outcome
-            )
+            _commit(store, plan, res, task.reference_mm, tcfg, device, cfg, trial_outcome)
             if res.aborted:
                 n_aborted += 1
                 log(f"cosurg live: {label} aborted ({res.abort_reason}); saved as aborted")

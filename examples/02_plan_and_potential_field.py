@@ -16,9 +16,11 @@ from cosurg.planning import PotentialField, compare_smoothing, plan_path
 demo = load_demo("bundled:2")
 plan = plan_path(learn(demo.positions).policy, demo.start, demo.target)
 cmp = compare_smoothing(plan.raw_mm)
-print(f"{len(plan.raw_mm)} cells -> {len(plan.smooth_mm)} points at 0.25 mm; min curvature "
-      f"radius [mm]: linear {cmp.linear_mm:.2f}, cubic {cmp.cubic_mm:.2f}, "
-      f"convolution + cubic {cmp.conv_cubic_mm:.2f}")
+print(
+    f"{len(plan.raw_mm)} cells -> {len(plan.smooth_mm)} points at 0.25 mm; min curvature "
+    f"radius [mm]: linear {cmp.linear_mm:.2f}, cubic {cmp.cubic_mm:.2f}, "
+    f"convolution + cubic {cmp.conv_cubic_mm:.2f}"
+)
 
 field = PotentialField(plan.smooth_mm)
 p = plan.smooth_mm[len(plan.smooth_mm) // 3] + np.array([0.0, 0.0, 10.0])

@@ -13,8 +13,9 @@ from cosurg.control import ArbitrationConfig, SharedControlConfig, SharedControl
 from cosurg.planning import PotentialField
 
 path = np.linspace([10.0, 50.0, 35.0], [90.0, 50.0, 35.0], 321)  # 80 mm at 0.25 mm
-ctrl = SharedController(PotentialField(path),
-                        SharedControlConfig(arbitration=ArbitrationConfig(mode="auto")))
+ctrl = SharedController(
+    PotentialField(path), SharedControlConfig(arbitration=ArbitrationConfig(mode="auto"))
+)
 hand = path[0].copy()
 ctrl.reset(hand, hand)
 for k in range(400):
@@ -24,5 +25,7 @@ for k in range(400):
         hand = hand + np.array([0.0, 10.0, 0.0])  # the step disturbance
     tool = ctrl.step(hand, t)
     if k % 25 == 0 or 200 <= k < 206:
-        print(f"t={t:4.2f} s  alpha={ctrl.alpha:.3f}  rules={ctrl.rule_set:<12} "
-              f"off path {ctrl.d_mm:6.3f} mm")
+        print(
+            f"t={t:4.2f} s  alpha={ctrl.alpha:.3f}  rules={ctrl.rule_set:<12} "
+            f"off path {ctrl.d_mm:6.3f} mm"
+        )

@@ -23,5 +23,7 @@ for _ in range(3000):
     obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
     if terminated or truncated:
         break
-print(f"{'reached the target' if terminated else 'time limit'} after {info['t_s']:.2f} s; "
-      f"alpha {info['alpha']:.2f}, distance to path {info['distance_to_path_mm']:.2f} mm")
+print(
+    f"{'reached the target' if terminated else 'time limit'} after {info['t_s']:.2f} s; "
+    f"alpha {info['alpha']:.2f}, distance to path {info['distance_to_path_mm']:.2f} mm"
+)

@@ -52,19 +52,34 @@ for i, params in enumerate(sample_participants(args.participants, seed=10_000)):
         reference, planned = bundled_path(path)
         spec_seed = 10_000 + 10 * i + path
         for mode in modes:
-            rec = run_trial(TrialSpec(reference, planned, mode, True, spec_seed),
-                            SimulatedParticipant(params), TaskConfig())
+            rec = run_trial(
+                TrialSpec(reference, planned, mode, True, spec_seed),
+                SimulatedParticipant(params),
+                TaskConfig(),
+            )
             t = np.concatenate([[0.0], rec.t + rec.period_s])
             pos = np.concatenate([reference[:1], rec.measured])
-            rows[mode].append((integrated_path_error(pos, t, reference).time_mm_s,
-                               rec.completion_time_s, ldlj(speed_profile(pos, t), rec.period_s)))
+            rows[mode].append(
+                (
+                    integrated_path_error(pos, t, reference).time_mm_s,
+                    rec.completion_time_s,
+                    ldlj(speed_profile(pos, t), rec.period_s),
+                )
+            )
 print(f"{'mode':<12} {'path error [mm s]':>18} {'time [s]':>9} {'LDLJ':>7}")
 for mode, r in rows.items():
     a = np.array(r)
     name = "learned" if mode.startswith("learned:") else mode
-    print(f"{name:<12} {np.median(a[:, 0]):18.2f} {np.nanmedian(a[:, 1]):9.2f} "
-          f"{np.median(a[:, 2]):7.2f}")
-rec = run_trial(TrialSpec(*bundled_path(paths[0]), modes[-1], True, 10_000 + paths[0]),
-                SimulatedParticipant(sample_participants(1, seed=10_000)[0]), TaskConfig())
-print(f"learned alpha over the first trial: median {np.median(rec.alpha):.2f}, "
-      f"min {rec.alpha.min():.2f}, max {rec.alpha.max():.2f}")
+    print(
+        f"{name:<12} {np.median(a[:, 0]):18.2f} {np.nanmedian(a[:, 1]):9.2f} "
+        f"{np.median(a[:, 2]):7.2f}"
+    )
+rec = run_trial(
+    TrialSpec(*bundled_path(paths[0]), modes[-1], True, 10_000 + paths[0]),
+    SimulatedParticipant(sample_participants(1, seed=10_000)[0]),
+    TaskConfig(),
+)
+print(
+    f"learned alpha over the first trial: median {np.median(rec.alpha):.2f}, "
+    f"min {rec.alpha.min():.2f}, max {rec.alpha.max():.2f}"
+)

@@ -12,19 +12,28 @@ from cosurg.demos import load
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "cosurg.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "cosurg.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_learn_writes_every_output_and_plan_reads_it(tmp_path, capsys):
     out = tmp_path / "learn"
-    assert main(["learn", "--demo", "bundled:3", "--algo", "both", "--out", str(out),
-                 "--seed", "3"]) == 0
+    assert (
+        main(["learn", "--demo", "bundled:3", "--algo", "both", "--out", str(out), "--seed", "3"])
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"deep", "linear"}
     for algo, entry in summary.items():
-        for key in ("success_rate", "reached_target", "demo_match", "convergence_episode",
-                    "wall_s", "estimator"):
+        for key in (
+            "success_rate",
+            "reached_target",
+            "demo_match",
+            "convergence_episode",
+            "wall_s",
+            "estimator",
+        ):
             assert key in entry
         assert entry["reached_target"] and entry["demo_match"] >= 0.9
         d = out / algo
@@ -60,8 +69,13 @@ def test_learn_writes_every_output_and_plan_reads_it(tmp_path, capsys):
 )
 def test_user_errors_are_one_line_and_exit_2(tmp_path, args, needle):
     (tmp_path / "afile").write_text("not a directory")
-    r = subprocess.run([sys.executable, "-m", "cosurg.cli", *args], capture_output=True,
-                       text=True, cwd=tmp_path, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "cosurg.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in r.stderr

@@ -11,9 +11,9 @@ import pytest
 
 import cosurg
 
-PACKAGES = sorted(
-    m.name for m in pkgutil.walk_packages(cosurg.__path__, "cosurg.") if m.ispkg
-) + ["cosurg"]
+PACKAGES = sorted(m.name for m in pkgutil.walk_packages(cosurg.__path__, "cosurg.") if m.ispkg) + [
+    "cosurg"
+]
 
 
 @pytest.mark.parametrize("name", PACKAGES)

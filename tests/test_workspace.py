@@ -21,8 +21,9 @@ def test_grid_maps_positions_and_centres_vectorised():
 
 def test_grid_hand_values():
     g = Grid(Workspace((0, 0, 0), (10, 10, 10)), (2, 5, 10))
-    np.testing.assert_array_equal(g.cell_of([[0, 0, 0], [9.99, 9.99, 9.99], [5, 2, 1]]),
-                                  [[0, 0, 0], [1, 4, 9], [1, 1, 1]])
+    np.testing.assert_array_equal(
+        g.cell_of([[0, 0, 0], [9.99, 9.99, 9.99], [5, 2, 1]]), [[0, 0, 0], [1, 4, 9], [1, 1, 1]]
+    )
     assert g.state_of([5, 2, 1]) == 1 * 50 + 1 * 10 + 1
     np.testing.assert_allclose(g.centre_of(0), [2.5, 1, 0.5])
     # the upper faces belong to the last cell

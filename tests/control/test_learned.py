@@ -31,8 +31,11 @@ from cosurg.task.trajectory_follow import TaskConfig
 
 def _weights(seed: int = 0, hidden: int = 16):
     rng = np.random.default_rng(seed)
-    w = [rng.normal(size=(hidden, N_FEATURES)) * 0.5, rng.normal(size=(hidden, hidden)) * 0.3,
-         rng.normal(size=(1, hidden)) * 0.5]
+    w = [
+        rng.normal(size=(hidden, N_FEATURES)) * 0.5,
+        rng.normal(size=(hidden, hidden)) * 0.3,
+        rng.normal(size=(1, hidden)) * 0.5,
+    ]
     b = [rng.normal(size=hidden) * 0.1, rng.normal(size=hidden) * 0.1, np.array([0.2])]
     return w, b
 
@@ -86,8 +89,9 @@ def test_mlp_matches_an_independent_forward_pass(tmp_path):
     rng = np.random.default_rng(2)
     mean, var = rng.normal(size=N_FEATURES), rng.uniform(0.1, 2.0, N_FEATURES)
     for act, fn in (("tanh", np.tanh), ("relu", lambda v: np.maximum(v, 0.0))):
-        f = save_policy(tmp_path / f"{act}.npz", w, b, activation=act, obs_mean=mean,
-                        obs_var=var, clip_obs=2.0)
+        f = save_policy(
+            tmp_path / f"{act}.npz", w, b, activation=act, obs_mean=mean, obs_var=var, clip_obs=2.0
+        )
         mlp = MLP(load_policy(f))
         for _ in range(20):
             x = rng.uniform(-1, 1, N_FEATURES)
@@ -97,8 +101,9 @@ def test_mlp_matches_an_independent_forward_pass(tmp_path):
 
 def test_alpha_follows_the_policy_one_tick_behind(tmp_path):
     w, b = _weights(3)
-    f = save_policy(tmp_path / "p.npz", w, b, max_delta_alpha=0.05, period_s=0.01,
-                    time_limit_s=30.0)
+    f = save_policy(
+        tmp_path / "p.npz", w, b, max_delta_alpha=0.05, period_s=0.01, time_limit_s=30.0
+    )
     arb = make_arbitration(ArbitrationConfig(mode=f"learned:{f}", alpha=0.4))
     alpha = arb.initial_alpha()
     assert alpha == 0.4
@@ -107,8 +112,18 @@ def test_alpha_follows_the_policy_one_tick_behind(tmp_path):
     for k in range(50):
         e, l, d = rng.uniform(0, 180), rng.uniform(0, 10), rng.uniform(0, 2)
         (e1, l1, d1), (e2, l2, d2) = hist
-        x = np.array([e1 / 90 - 1, l1 / 5 - 1, d1 - 1, 2 * alpha - 1, (d1 - d2) / 0.01 / 20,
-                      (l1 - l2) / 0.01 / 100, (e1 - e2) / 0.01 / 1000, 2 * k * 0.01 / 30 - 1])
+        x = np.array(
+            [
+                e1 / 90 - 1,
+                l1 / 5 - 1,
+                d1 - 1,
+                2 * alpha - 1,
+                (d1 - d2) / 0.01 / 20,
+                (l1 - l2) / 0.01 / 100,
+                (e1 - e2) / 0.01 / 1000,
+                2 * k * 0.01 / 30 - 1,
+            ]
+        )
         a = min(max(_forward(np.clip(x, -1, 1), w, b), -1.0), 1.0)
         expected = min(max(alpha + 0.05 * a, 0.0), 1.0)
         alpha = arb.update(alpha, e, l, d)
@@ -123,8 +138,7 @@ def test_alpha_stays_in_bounds_for_every_input(tmp_path):
     b[-1][:] = 50.0  # saturates towards +1
     for action in ("delta", "absolute"):
         f = save_policy(tmp_path / f"{action}.npz", w, b, action=action)
-        arb = make_arbitration(ArbitrationConfig(mode=f"learned:{f}", alpha_min=0.1,
-                                                 alpha_max=0.8))
+        arb = make_arbitration(ArbitrationConfig(mode=f"learned:{f}", alpha_min=0.1, alpha_max=0.8))
         alpha = arb.initial_alpha()
         bad = [(math.nan, 1.0, 0.1), (math.inf, -math.inf, math.nan), (10.0, 1e300, 0.0)]
         for e, l, d in bad * 30:

@@ -78,7 +78,9 @@ def test_participants_join_one_study_database(out_dir):
     assert res.n_done == 1
     with StudyStore.open(res.db_path) as store:
         assert [(p["id"], p["idx"], p["kind"]) for p in store.participants()] == [
-            ("P01", 0, "live"), ("P03", 2, "live")]
+            ("P01", 0, "live"),
+            ("P03", 2, "live"),
+        ]
         rows = store.trials()
         assert [r["participant"] for r in rows] == ["P01", "P03"]
         assert len({r["id"] for r in rows}) == 2 and all(r["status"] == "done" for r in rows)

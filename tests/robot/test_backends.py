@@ -38,8 +38,9 @@ def test_import_does_not_import_mujoco():
 def test_rate_limit_scales_uniformly():
     q = rate_limit(np.zeros(2), np.array([2.0, 1.0]), np.array([0.5, 0.5]))
     np.testing.assert_allclose(q, [0.5, 0.25])  # limited by joint 0; direction kept
-    np.testing.assert_allclose(rate_limit(np.zeros(2), np.array([0.1, 0.2]), np.ones(2)),
-                               [0.1, 0.2])
+    np.testing.assert_allclose(
+        rate_limit(np.zeros(2), np.array([0.1, 0.2]), np.ones(2)), [0.1, 0.2]
+    )
 
 
 def _circle_path(n: int, radius_m: float = 0.015) -> np.ndarray:
@@ -121,8 +122,10 @@ class _LeakyState(KinematicPSM):
 
 @pytest.mark.parametrize(
     ("backend", "sub_check"),
-    [(_NoGuardStep, "step: step(0.0) must raise RobotError"),
-     (_LeakyState, "state: measured_js returns a copy")],
+    [
+        (_NoGuardStep, "step: step(0.0) must raise RobotError"),
+        (_LeakyState, "state: measured_js returns a copy"),
+    ],
 )
 def test_check_robot_names_the_broken_sub_check(backend, sub_check):
     with pytest.raises(ConformanceError, match=rf"{backend.__name__}: {re.escape(sub_check)}"):
@@ -131,6 +134,12 @@ def test_check_robot_names_the_broken_sub_check(backend, sub_check):
 
 def test_sub_checks_run_in_order():
     assert [c.__name__ for c in CHECKS] == [
-        "check_state", "check_step", "check_servo_jp", "check_servo_cp",
-        "check_adversarial", "check_move_cp", "check_jaw", "check_close",
+        "check_state",
+        "check_step",
+        "check_servo_jp",
+        "check_servo_cp",
+        "check_adversarial",
+        "check_move_cp",
+        "check_jaw",
+        "check_close",
     ]

@@ -72,8 +72,9 @@ def test_make_vec_env_and_subproc_vec_env_agree():
     a = np.full((2, 1), 0.5, np.float32)
     runs = []
     for cls in (None, SubprocVecEnv):
-        venv = make_vec_env(f"cosurg:{ARBITRATION_ENV_ID}", n_envs=2, seed=7, env_kwargs=PATHS,
-                            vec_env_cls=cls)
+        venv = make_vec_env(
+            f"cosurg:{ARBITRATION_ENV_ID}", n_envs=2, seed=7, env_kwargs=PATHS, vec_env_cls=cls
+        )
         obs = [venv.reset()] + [venv.step(a)[0] for _ in range(30)]
         venv.close()
         runs.append(np.array(obs))
@@ -94,8 +95,10 @@ def test_seeded_reset_is_deterministic_and_draws_participants(tmp_path):
     o2, m2 = run(3)
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(m1, m2)
-    seen = {(env.reset(seed=s)[1]["participant"], env.reset(seed=s)[1]["disturbance"])
-            for s in range(12)}
+    seen = {
+        (env.reset(seed=s)[1]["participant"], env.reset(seed=s)[1]["disturbance"])
+        for s in range(12)
+    }
     assert len(seen) >= 4  # several participants, disturbance on and off
 
 
@@ -114,8 +117,9 @@ def test_episode_equals_run_trial_with_the_learned_mode(tmp_path):
         params = sample_participants(5, info["participant_set_seed"])[
             int(info["participant"][1:]) - 1
         ]
-        spec = TrialSpec(REFERENCE, PLANNED, f"learned:{f}", info["disturbance"],
-                         info["trial_seed"])
+        spec = TrialSpec(
+            REFERENCE, PLANNED, f"learned:{f}", info["disturbance"], info["trial_seed"]
+        )
         rec = run_trial(spec, SimulatedParticipant(params), TaskConfig())
         assert rec.n_ticks == rec_env.n_ticks
         np.testing.assert_allclose(rec.alpha, rec_env.alpha, rtol=0, atol=1e-6)
@@ -132,8 +136,9 @@ def test_reward_and_delta_action():
         new = min(max(alpha + 0.05 * min(max(a, -1.0), 1.0), 0.0), 1.0)
         assert info["alpha"] == pytest.approx(new)
         d = _distance(env.task.tool_mm)
-        assert r == pytest.approx(-W_ERROR * d * 0.01 - W_TIME * 0.01 - W_SMOOTH * abs(new - alpha),
-                                  abs=1e-9)
+        assert r == pytest.approx(
+            -W_ERROR * d * 0.01 - W_TIME * 0.01 - W_SMOOTH * abs(new - alpha), abs=1e-9
+        )
         alpha = new
     env = ArbitrationEnv(**PATHS, action="absolute")
     env.reset(seed=0)
@@ -148,8 +153,14 @@ def test_truncates_at_the_time_limit_and_rejects_bad_settings():
     for _ in range(10):
         *_, term, trunc, _ = env.step(np.zeros(1, np.float32))
     assert trunc and not term
-    for kw in ({"action": "x"}, {"max_delta_alpha": 0.0}, {"w_time": -1.0},
-               {"n_participants": 0}, {"paths": (5,)}, {"render_mode": "human"}):
+    for kw in (
+        {"action": "x"},
+        {"max_delta_alpha": 0.0},
+        {"w_time": -1.0},
+        {"n_participants": 0},
+        {"paths": (5,)},
+        {"render_mode": "human"},
+    ):
         with pytest.raises(ConfigError):
             ArbitrationEnv(**({**PATHS} if "paths" not in kw else {}), **kw)
 

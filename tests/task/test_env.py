@@ -188,12 +188,19 @@ def test_observation_parts_match_independent_values():
     obs, _ = env.reset(seed=0)
     assert obs.shape == (OBS_SIZE,) and obs.dtype == np.float32
     lo, hi = np.array([0.0, 0.0, 0.0]), np.array([100.0, 100.0, 70.0])
-    parts = dict(zip([k for k, _ in OBS_PARTS],
-                     np.split(obs, np.cumsum([n for _, n in OBS_PARTS])[:-1]), strict=True))
-    np.testing.assert_allclose(parts["tool"], 2 * (REFERENCE[0] - (lo + hi) / 2) / (hi - lo),
-                               atol=1e-6)
-    np.testing.assert_allclose(parts["to_target"], (REFERENCE[-1] - REFERENCE[0]) / (hi - lo),
-                               atol=1e-6)
+    parts = dict(
+        zip(
+            [k for k, _ in OBS_PARTS],
+            np.split(obs, np.cumsum([n for _, n in OBS_PARTS])[:-1]),
+            strict=True,
+        )
+    )
+    np.testing.assert_allclose(
+        parts["tool"], 2 * (REFERENCE[0] - (lo + hi) / 2) / (hi - lo), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        parts["to_target"], (REFERENCE[-1] - REFERENCE[0]) / (hi - lo), atol=1e-6
+    )
     t0 = (REFERENCE[1] - REFERENCE[0]) / np.linalg.norm(REFERENCE[1] - REFERENCE[0])
     np.testing.assert_allclose(parts["tangent"], t0, atol=1e-6)
     np.testing.assert_allclose(parts["to_path"], 0.0, atol=1e-6)
@@ -202,8 +209,13 @@ def test_observation_parts_match_independent_values():
     assert parts["time"][0] == -1.0 and parts["progress"][0] == pytest.approx(-1.0)
     for _ in range(20):
         obs, _, _, _, info = env.step(np.array([0.3, 0.2, 0.1], np.float32))
-    parts = dict(zip([k for k, _ in OBS_PARTS],
-                     np.split(obs, np.cumsum([n for _, n in OBS_PARTS])[:-1]), strict=True))
+    parts = dict(
+        zip(
+            [k for k, _ in OBS_PARTS],
+            np.split(obs, np.cumsum([n for _, n in OBS_PARTS])[:-1]),
+            strict=True,
+        )
+    )
     d, s = _distance_and_s(info["tool_mm"], REFERENCE)
     L = np.linalg.norm(np.diff(REFERENCE, axis=0), axis=1).sum()
     assert parts["progress"][0] == pytest.approx(2 * s / L - 1, abs=1e-5)
@@ -211,8 +223,9 @@ def test_observation_parts_match_independent_values():
     assert parts["alpha"][0] == pytest.approx(2 * info["alpha"] - 1, abs=1e-6)
     assert parts["rule_set"][info["rule"]] == 1.0 and parts["rule_set"].sum() == 1.0
     assert parts["time"][0] == pytest.approx(2 * 0.2 / 30.0 - 1, abs=1e-6)
-    np.testing.assert_allclose(parts["hand_offset"], (info["hand_mm"] - info["tool_mm"]) /
-                               (hi - lo), atol=1e-6)
+    np.testing.assert_allclose(
+        parts["hand_offset"], (info["hand_mm"] - info["tool_mm"]) / (hi - lo), atol=1e-6
+    )
     # the Dict option holds the same values
     denv = _env("auto", disturbance=False, observation="dict")
     dobs, _ = denv.reset(seed=0)
@@ -348,17 +361,24 @@ def test_unsupported_render_mode_raises_gymnasiums_error():
 
 
 def test_bad_options_raise_config_errors():
-    for kw in ({"action": "velocity"}, {"observation": "image"}, {"reward": "x"},
-               {"renderer": "vtk"}, {"max_hand_speed_mm_s": 0.0}):
+    for kw in (
+        {"action": "velocity"},
+        {"observation": "image"},
+        {"reward": "x"},
+        {"renderer": "vtk"},
+        {"max_hand_speed_mm_s": 0.0},
+    ):
         with pytest.raises(ConfigError):
             _env(**kw)
 
 
 def test_import_is_light():
-    code = ("import sys, cosurg.task; cosurg.task.register_envs(); "
-            "print(sorted(m for m in ('mujoco', 'matplotlib', 'scipy', 'cosurg.task.env', "
-            "'cosurg.task.arbitration_env', 'cosurg.task.trajectory_follow', 'cosurg.control') "
-            "if m in sys.modules))")
+    code = (
+        "import sys, cosurg.task; cosurg.task.register_envs(); "
+        "print(sorted(m for m in ('mujoco', 'matplotlib', 'scipy', 'cosurg.task.env', "
+        "'cosurg.task.arbitration_env', 'cosurg.task.trajectory_follow', 'cosurg.control') "
+        "if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -367,15 +387,20 @@ def test_trial_keyword_is_deprecated_for_path():
     with pytest.warns(DeprecationWarning, match="path="):
         env = gymnasium.make(ENV_ID, trial=2, disturbance=False, mode="none").unwrapped
     try:
-        np.testing.assert_array_equal(env.task.reference_mm, gymnasium.make(
-            ENV_ID, path=2, disturbance=False, mode="none").unwrapped.task.reference_mm)
+        np.testing.assert_array_equal(
+            env.task.reference_mm,
+            gymnasium.make(
+                ENV_ID, path=2, disturbance=False, mode="none"
+            ).unwrapped.task.reference_mm,
+        )
     finally:
         env.close()
 
 
 def _mean_return(policy, n: int = 4) -> float:
-    env = _env("none", disturbance=False, config=dataclasses.replace(TaskConfig(),
-                                                                     time_limit_s=2.0))
+    env = _env(
+        "none", disturbance=False, config=dataclasses.replace(TaskConfig(), time_limit_s=2.0)
+    )
     total = 0.0
     for i in range(n):
         obs, _ = env.reset(seed=100 + i)

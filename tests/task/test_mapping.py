@@ -38,10 +38,8 @@ def _box_points(n: int) -> np.ndarray:
 def test_default_frame_puts_box_centre_under_rcm():
     frame = TaskFrame.under_rcm()
     # Hand-computed: the centre (50, 50, 35) mm sits 150 mm straight below the RCM.
-    np.testing.assert_allclose(frame.to_base_m([50.0, 50.0, 35.0]), [0.0, 0.0, -0.150],
-                               atol=1e-15)
-    np.testing.assert_allclose(frame.to_base_m([0.0, 0.0, 0.0]), [-0.05, -0.05, -0.185],
-                               atol=1e-15)
+    np.testing.assert_allclose(frame.to_base_m([50.0, 50.0, 35.0]), [0.0, 0.0, -0.150], atol=1e-15)
+    np.testing.assert_allclose(frame.to_base_m([0.0, 0.0, 0.0]), [-0.05, -0.05, -0.185], atol=1e-15)
     assert BOX_CENTRE_DEPTH_M == 0.150
 
 
@@ -82,7 +80,8 @@ def _rotated_frame() -> TaskFrame:
     c, s = np.cos(0.3), np.sin(0.3)
     T = np.eye(4)
     T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
-        [[1.0, 0.0, 0.0], [0.0, np.cos(0.7), -np.sin(0.7)], [0.0, np.sin(0.7), np.cos(0.7)]])
+        [[1.0, 0.0, 0.0], [0.0, np.cos(0.7), -np.sin(0.7)], [0.0, np.sin(0.7), np.cos(0.7)]]
+    )
     T[:3, 3] = (0.01, -0.02, -0.2)
     return TaskFrame(T)
 

@@ -44,8 +44,9 @@ class ConstantSpeedOperator:
 
     def reset(self, reference_mm, start_mm, target_mm, period_s, seed=None):
         self.ref = np.asarray(reference_mm, dtype=np.float64)
-        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.ref, axis=0),
-                                                                 axis=1))])
+        self.s = np.concatenate(
+            [[0.0], np.cumsum(np.linalg.norm(np.diff(self.ref, axis=0), axis=1))]
+        )
         self.hand = np.array(start_mm, dtype=np.float64)
         self.seeds.append(seed)
         return self.hand.copy()
@@ -91,9 +92,19 @@ def test_every_mode_reaches_the_target(mode, disturbance):
 def test_record_shapes_and_dtypes():
     rec = run_trial(_spec("auto", True), ConstantSpeedOperator(), CONFIG)
     n, m = rec.n_ticks, CONFIG.shared.horizon
-    shapes = {"t": (n,), "hand": (n, 3), "predicted": (n, m, 3), "u_a": (n, 3), "alpha": (n,),
-              "rule": (n,), "commanded": (n, 3), "measured": (n, 3), "q": (n, 6),
-              "ik_clamped": (n,), "disturbance_vector_mm": (3,)}
+    shapes = {
+        "t": (n,),
+        "hand": (n, 3),
+        "predicted": (n, m, 3),
+        "u_a": (n, 3),
+        "alpha": (n,),
+        "rule": (n,),
+        "commanded": (n, 3),
+        "measured": (n, 3),
+        "q": (n, 6),
+        "ik_clamped": (n,),
+        "disturbance_vector_mm": (3,),
+    }
     for name, shape in shapes.items():
         a = getattr(rec, name)
         assert a.shape == shape, name
@@ -107,8 +118,9 @@ def test_record_shapes_and_dtypes():
     # The tool is the FK of the recorded joints, mapped back to the task frame.
     frame = CONFIG.task_frame()
     kin = make_robot("kinematic").kinematics
-    np.testing.assert_allclose(frame.to_task_mm(kin.forward(rec.q)[:, :3, 3]), rec.measured,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        frame.to_task_mm(kin.forward(rec.q)[:, :3, 3]), rec.measured, atol=1e-9
+    )
 
 
 def test_modes_record_their_alpha_and_rules():
@@ -135,11 +147,11 @@ def test_direct_teleoperation_disturbance_is_rate_limited_then_followed():
     # The 10 mm step is carried at most 1 mm per tick (100 mm/s x 10 ms) ...
     step = np.linalg.norm(np.diff(rec.commanded, axis=0), axis=1)
     assert step.max() <= 1.0 + 1e-12
-    np.testing.assert_allclose(step[k - 1:k + 8], 1.0, atol=1e-12)
+    np.testing.assert_allclose(step[k - 1 : k + 8], 1.0, atol=1e-12)
     assert gap[k] == pytest.approx(9.0, abs=0.1)
-    assert np.all(np.diff(gap[k:k + 10]) < 0.0)
+    assert np.all(np.diff(gap[k : k + 10]) < 0.0)
     # ... and then the tool follows the hand exactly again.
-    np.testing.assert_allclose(gap[k + 10:], 0.0, atol=1e-9)
+    np.testing.assert_allclose(gap[k + 10 :], 0.0, atol=1e-9)
     np.testing.assert_allclose(rec.measured, rec.commanded, rtol=0, atol=1e-9)
 
 
@@ -169,7 +181,7 @@ def test_disturbance_knocks_tool_off_by_one_minus_alpha():
     hit = run_trial(_spec("simple", True), op, CONFIG)
     k = _disturbance_tick(CONFIG)
     np.testing.assert_array_equal(hit.measured[:k], calm.measured[:k])
-    diff = hit.measured[k:k + 20] - calm.measured[k:k + 20]
+    diff = hit.measured[k : k + 20] - calm.measured[k : k + 20]
     norms = np.linalg.norm(diff, axis=1)
     # 1 mm per tick: 5 ticks to carry 5 mm, while the autonomy (0.125 mm per tick at
     # alpha = 0.5) pulls both runs towards the path.
@@ -203,8 +215,9 @@ def test_determinism_and_seeds():
     op = ConstantSpeedOperator()
     rec = run_trial(_spec("none", seed=11, device_seed=5), op, CONFIG)
     assert op.seeds == [5] and rec.device_seed == 5
-    np.testing.assert_array_equal(run_trial(_spec("none"), ConstantSpeedOperator(),
-                                            CONFIG).disturbance_vector_mm, np.zeros(3))
+    np.testing.assert_array_equal(
+        run_trial(_spec("none"), ConstantSpeedOperator(), CONFIG).disturbance_vector_mm, np.zeros(3)
+    )
 
 
 def test_robot_is_reused_and_left_open():

@@ -75,6 +75,7 @@ def make_params(**values: object) -> NDArray[np.void]:
         par[0][name] = v
     return par
 
+
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 # The O(N) loops: reassociation lets them vectorise; no contraction, no approximations.
 _jit_vector = njit(cache=True, error_model="numpy", nogil=True, fastmath={"reassoc", "nsz"})

@@ -93,7 +93,8 @@ class SharedControlConfig:
 
     def __post_init__(self) -> None:
         if not (
-            isinstance(self.horizon, int) and not isinstance(self.horizon, bool)
+            isinstance(self.horizon, int)
+            and not isinstance(self.horizon, bool)
             and self.horizon >= 1
         ):
             raise ConfigError(f"shared horizon: expected an integer >= 1, got {self.horizon!r}")

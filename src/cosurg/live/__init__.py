@@ -10,3 +10,17 @@
 ``live`` sits beside ``study``: it runs trials through ``cosurg.task`` and records through
 ``cosurg.study.store``. viser is imported only by the viewers (the ``live`` extra).
 """
+
+from __future__ import annotations
+
+from cosurg._exports import lazy
+
+_LAZY = {
+    "SessionConfig": "session",
+    "SessionResult": "session",
+    "run_session": "session",
+    "run_live_trial": "loop",
+}
+
+__all__ = [*_LAZY]
+__getattr__, __dir__ = lazy(__name__, _LAZY, globals())

@@ -247,7 +247,10 @@ def _open_store(cfg: SessionConfig, log: Callable[[str], None]) -> tuple[Any, li
                 store.close()
                 raise StoreError(f"{db}: a simulated study; choose another --out for live sessions")
             store.add_participant(
-                cfg.participant, _params(cfg), "live", participant_index(cfg.participant),
+                cfg.participant,
+                _params(cfg),
+                "live",
+                participant_index(cfg.participant),
                 [asdict(p) for p in plans],
             )
             log(f"cosurg live: participant {cfg.participant} added to {db}")

@@ -72,8 +72,7 @@ def _exp_so3(w: FloatArray) -> FloatArray:
     k = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
     if angle < 1e-12:
         return np.eye(3) + k
-    return (np.eye(3) + math.sin(angle) / angle * k
-            + (1.0 - math.cos(angle)) / angle**2 * (k @ k))
+    return np.eye(3) + math.sin(angle) / angle * k + (1.0 - math.cos(angle)) / angle**2 * (k @ k)
 
 
 class RobotBackend(ABC):
@@ -87,8 +86,9 @@ class RobotBackend(ABC):
     #: Registry name of the backend.
     name: str = ""
 
-    def __init__(self, kinematics: PSMKinematics | None = None,
-                 q0: ArrayLike | None = None) -> None:
+    def __init__(
+        self, kinematics: PSMKinematics | None = None, q0: ArrayLike | None = None
+    ) -> None:
         self.kinematics = kinematics if kinematics is not None else PSMKinematics()
         self._lo, self._hi = self.kinematics.command_limits
         self._qdot_max = self.kinematics.speed_limits
@@ -110,8 +110,10 @@ class RobotBackend(ABC):
         if q.shape != (N_JOINTS,) or not np.isfinite(q).all():
             raise RobotError(f"q0: expected 6 finite joints, got {q0!r}")
         if np.any(q < self._lo) or np.any(q > self._hi):
-            raise RobotError(f"q0: {q.tolist()} is outside the command limits "
-                             f"{self._lo.tolist()} .. {self._hi.tolist()}")
+            raise RobotError(
+                f"q0: {q.tolist()} is outside the command limits "
+                f"{self._lo.tolist()} .. {self._hi.tolist()}"
+            )
         return q
 
     # -- what a backend implements ------------------------------------------------
@@ -206,8 +208,10 @@ class RobotBackend(ABC):
         end = forward(result.q)
         rotvec = _log_so3(start[:3, :3].T @ end[:3, :3])
         if duration_s is None:
-            duration_s = max(float(np.linalg.norm(end[:3, 3] - start[:3, 3])) / MOVE_LINEAR_SPEED,
-                             float(np.linalg.norm(rotvec)) / MOVE_ANGULAR_SPEED)
+            duration_s = max(
+                float(np.linalg.norm(end[:3, 3] - start[:3, 3])) / MOVE_LINEAR_SPEED,
+                float(np.linalg.norm(rotvec)) / MOVE_ANGULAR_SPEED,
+            )
         elif not (math.isfinite(duration_s) and duration_s >= 0.0):
             raise RobotError(f"move_cp: duration_s must be finite and >= 0, got {duration_s}")
         self._move = (start, end, rotvec, float(duration_s))

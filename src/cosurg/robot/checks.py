@@ -57,11 +57,15 @@ class _Check:
         b = self.backend
         lo, hi = b.kinematics.command_limits
         q = b.measured_js()
-        self.require(np.all(q >= lo - _SLACK_Q) and np.all(q <= hi + _SLACK_Q),
-                     f"{tag}: joints {q.tolist()} outside limits")
+        self.require(
+            np.all(q >= lo - _SLACK_Q) and np.all(q <= hi + _SLACK_Q),
+            f"{tag}: joints {q.tolist()} outside limits",
+        )
         for what, cmd in (("goal", b.goal_js()), ("setpoint", b.setpoint_js())):
-            self.require(np.all(cmd >= lo - _TOL_Q) and np.all(cmd <= hi + _TOL_Q),
-                         f"{tag}: {what} {cmd.tolist()} outside limits")
+            self.require(
+                np.all(cmd >= lo - _TOL_Q) and np.all(cmd <= hi + _TOL_Q),
+                f"{tag}: {what} {cmd.tolist()} outside limits",
+            )
 
 
 def check_state(c: _Check) -> None:
@@ -102,10 +106,14 @@ def check_servo_jp(c: _Check) -> None:
     for _ in range(round(1.0 / dt)):
         b.step(dt)
         cur, sp = b.measured_js(), b.setpoint_js()
-        c.require(np.all(np.abs(sp - prev_sp) <= vmax * dt * (1 + 1e-9) + 1e-12),
-                  f"speed limit exceeded by the setpoint: step {(sp - prev_sp).tolist()}")
-        c.require(np.all(np.abs(cur - prev) <= vmax * dt * 1.25 + 1e-6),
-                  f"joints move much faster than the speed limits: step {(cur - prev).tolist()}")
+        c.require(
+            np.all(np.abs(sp - prev_sp) <= vmax * dt * (1 + 1e-9) + 1e-12),
+            f"speed limit exceeded by the setpoint: step {(sp - prev_sp).tolist()}",
+        )
+        c.require(
+            np.all(np.abs(cur - prev) <= vmax * dt * 1.25 + 1e-6),
+            f"joints move much faster than the speed limits: step {(cur - prev).tolist()}",
+        )
         prev, prev_sp = cur, sp
     c.settle(0.2)
     c.close_to(b.measured_js(), target, 1e-4, "servo_jp converges")
@@ -142,8 +150,14 @@ def check_adversarial(c: _Check) -> None:
     above[2, 3] = 0.1
     skew = T_goal.copy()
     skew[:3, :3] *= 2.0
-    poses = (("NaN", np.full((4, 4), np.nan)), ("far", far), ("on RCM", on_rcm),
-             ("inside safe distance", inside), ("above RCM", above), ("not a rotation", skew))
+    poses = (
+        ("NaN", np.full((4, 4), np.nan)),
+        ("far", far),
+        ("on RCM", on_rcm),
+        ("inside safe distance", inside),
+        ("above RCM", above),
+        ("not a rotation", skew),
+    )
     for tag, pose in poses:
         res = b.servo_cp(pose)
         c.require(res.clamped and res.reason, f"servo_cp({tag}) must report clamping")
@@ -155,8 +169,9 @@ def check_adversarial(c: _Check) -> None:
         c.require(res.clamped and res.reason, f"servo_jp({tag}) must report clamping")
         c.settle(0.5)
         c.within_limits(f"servo_jp({tag})")
-    c.raises_robot_error(lambda: b.servo_cp(np.eye(3)),
-                         "servo_cp of a (3, 3) array must raise RobotError")
+    c.raises_robot_error(
+        lambda: b.servo_cp(np.eye(3)), "servo_cp of a (3, 3) array must raise RobotError"
+    )
 
 
 def check_move_cp(c: _Check) -> None:
@@ -194,8 +209,11 @@ def check_close(c: _Check) -> None:
     b.close()
     b.close()
     c.require(b.closed, "closed is True after close()")
-    for what, call in (("measured_js", b.measured_js), ("measured_cp", b.measured_cp),
-                       ("step", lambda: b.step(c.dt))):
+    for what, call in (
+        ("measured_js", b.measured_js),
+        ("measured_cp", b.measured_cp),
+        ("step", lambda: b.step(c.dt)),
+    ):
         c.raises_robot_error(call, f"{what}() of a closed backend must raise RobotError")
 
 

@@ -22,8 +22,9 @@ class KinematicPSM(RobotBackend):
 
     name = "kinematic"
 
-    def __init__(self, kinematics: PSMKinematics | None = None,
-                 q0: ArrayLike | None = None) -> None:
+    def __init__(
+        self, kinematics: PSMKinematics | None = None, q0: ArrayLike | None = None
+    ) -> None:
         super().__init__(kinematics, q0)
 
     def _advance(self, dt: float) -> float:

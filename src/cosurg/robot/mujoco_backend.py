@@ -70,16 +70,28 @@ def build_spec(kinematics: PSMKinematics, timestep_s: float) -> mujoco.MjSpec:
     lo, hi = kinematics.joint_limits
     grey, steel, dark = [0.6, 0.6, 0.65, 1.0], [0.8, 0.8, 0.85, 1.0], [0.2, 0.2, 0.25, 1.0]
 
-    def geom(body: mujoco.MjsBody, kind: mujoco.mjtGeom, size: list[float],
-             rgba: list[float], density: float, **kw: object) -> None:
+    def geom(
+        body: mujoco.MjsBody,
+        kind: mujoco.mjtGeom,
+        size: list[float],
+        rgba: list[float],
+        density: float,
+        **kw: object,
+    ) -> None:
         g = body.add_geom(type=kind, size=size, rgba=rgba, density=density, **kw)
         g.contype = 0
         g.conaffinity = 0
 
     spec.worldbody.add_light(pos=[0.0, -0.3, 0.5], dir=[0.0, 0.5, -1.0])
     geom(spec.worldbody, mujoco.mjtGeom.mjGEOM_SPHERE, [0.003, 0, 0], [1, 0.3, 0.2, 1], 0.0)
-    geom(spec.worldbody, mujoco.mjtGeom.mjGEOM_PLANE, [0.3, 0.3, 0.01], [0.3, 0.35, 0.4, 1],
-         0.0, pos=[0.0, 0.0, -0.2])
+    geom(
+        spec.worldbody,
+        mujoco.mjtGeom.mjGEOM_PLANE,
+        [0.3, 0.3, 0.01],
+        [0.3, 0.35, 0.4, 1],
+        0.0,
+        pos=[0.0, 0.0, -0.2],
+    )
     spec.worldbody.add_camera(name="front", pos=[0.0, -0.7, 0.1], xyaxes=[1, 0, 0, 0, 0.2, 1])
     parent = spec.worldbody
     for i in range(N_JOINTS):
@@ -91,25 +103,45 @@ def build_spec(kinematics: PSMKinematics, timestep_s: float) -> mujoco.MjSpec:
         pos, quat = _pos_quat(fixed)
         body = parent.add_body(name=f"link{i + 1}", pos=pos, quat=quat)
         body.add_joint(
-            name=JOINT_NAMES[i], axis=[0.0, 0.0, 1.0], range=[lo[i], hi[i]],
+            name=JOINT_NAMES[i],
+            axis=[0.0, 0.0, 1.0],
+            range=[lo[i], hi[i]],
             type=mujoco.mjtJoint.mjJNT_SLIDE if _PRISMATIC[i] else mujoco.mjtJoint.mjJNT_HINGE,
             armature=_ARMATURE[i],
         )
         parent = body
         cap, box = mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_BOX
         if i == 0:  # outer yaw: the arm's base casting, along the yaw axis
-            geom(body, mujoco.mjtGeom.mjGEOM_CYLINDER, [0.015, 0.05, 0], dark, 100.0,
-                 pos=[0.0, 0.0, 0.35])
+            geom(
+                body,
+                mujoco.mjtGeom.mjGEOM_CYLINDER,
+                [0.015, 0.05, 0],
+                dark,
+                100.0,
+                pos=[0.0, 0.0, 0.35],
+            )
         elif i == 1:  # outer pitch: the rail the carriage slides on, outside the body
             geom(body, cap, [0.01, 0, 0], grey, 100.0, fromto=[0.0, 0.2, 0.02, 0.0, 0.45, 0.02])
         elif i == 2:  # insertion carriage, at the back end of the instrument
             geom(body, box, [0.015, 0.015, 0.02], dark, 100.0, pos=[0.0, 0.0, -0.02])
         elif i == 3:  # instrument shaft, 8.4 mm diameter, ending at the wrist
-            geom(body, cap, [0.0042, 0, 0], steel, 1000.0,
-                 fromto=[0.0, 0.0, -_DH_D[3], 0.0, 0.0, 0.0])
+            geom(
+                body,
+                cap,
+                [0.0042, 0, 0],
+                steel,
+                1000.0,
+                fromto=[0.0, 0.0, -_DH_D[3], 0.0, 0.0, 0.0],
+            )
         elif i == 4:  # wrist link from the pitch axis to the yaw axis
-            geom(body, cap, [0.0025, 0, 0], grey, 1000.0,
-                 fromto=[0.0, 0.0, 0.0, float(_A_LINKS[5][0, 3]), 0.0, 0.0])
+            geom(
+                body,
+                cap,
+                [0.0025, 0, 0],
+                grey,
+                1000.0,
+                fromto=[0.0, 0.0, 0.0, float(_A_LINKS[5][0, 3]), 0.0, 0.0],
+            )
         else:  # wrist-yaw clevis, the tip site and two jaw fingers
             geom(body, mujoco.mjtGeom.mjGEOM_SPHERE, [0.0025, 0, 0], grey, 1000.0)
             pos_tip, quat_tip = _pos_quat(_T_6_TIP)
@@ -117,19 +149,27 @@ def build_spec(kinematics: PSMKinematics, timestep_s: float) -> mujoco.MjSpec:
             tip_len = float(np.linalg.norm(_T_6_TIP[:3, 3]))
             for side in ("a", "b"):
                 finger = body.add_body(name=f"jaw_{side}")
-                finger.add_joint(name=f"jaw_{side}", axis=[0.0, 0.0, 1.0],
-                                 range=[-1.6, 1.6], armature=_JAW_ARMATURE)
-                geom(finger, box, [0.001, tip_len / 2, 0.0015], steel, 1000.0,
-                     pos=[0.0, tip_len / 2, 0.0015 if side == "a" else -0.0015])
+                finger.add_joint(
+                    name=f"jaw_{side}",
+                    axis=[0.0, 0.0, 1.0],
+                    range=[-1.6, 1.6],
+                    armature=_JAW_ARMATURE,
+                )
+                geom(
+                    finger,
+                    box,
+                    [0.001, tip_len / 2, 0.0015],
+                    steel,
+                    1000.0,
+                    pos=[0.0, tip_len / 2, 0.0015 if side == "a" else -0.0015],
+                )
     for name in (*JOINT_NAMES, "jaw_a", "jaw_b"):
         arm = _JAW_ARMATURE if name.startswith("jaw") else _ARMATURE[JOINT_NAMES.index(name)]
         kp = arm * SERVO_OMEGA**2
         kv = 2.0 * SERVO_ZETA * arm * SERVO_OMEGA
-        pa = spec.add_actuator(name=f"{name}_pos", target=name,
-                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        pa = spec.add_actuator(name=f"{name}_pos", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         pa.set_to_position(kp=kp)
-        va = spec.add_actuator(name=f"{name}_vel", target=name,
-                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        va = spec.add_actuator(name=f"{name}_vel", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         va.set_to_velocity(kv=kv)
     return spec
 
@@ -158,8 +198,12 @@ class MujocoPSM(RobotBackend):
 
     name = "mujoco"
 
-    def __init__(self, kinematics: PSMKinematics | None = None, q0: ArrayLike | None = None,
-                 timestep_s: float = 1e-3) -> None:
+    def __init__(
+        self,
+        kinematics: PSMKinematics | None = None,
+        q0: ArrayLike | None = None,
+        timestep_s: float = 1e-3,
+    ) -> None:
         if not (0.0 < timestep_s <= 1e-3):
             raise RobotError(f"timestep_s: expected in (0, 0.001] s, got {timestep_s}")
         super().__init__(kinematics, q0)
@@ -181,8 +225,9 @@ class MujocoPSM(RobotBackend):
     def _advance(self, dt: float) -> float:
         n = round(dt / self.timestep_s)
         if n < 1:
-            raise RobotError(f"step: dt = {dt} s is shorter than the physics step "
-                             f"{self.timestep_s} s")
+            raise RobotError(
+                f"step: dt = {dt} s is shorter than the physics step {self.timestep_s} s"
+            )
         ts = self.timestep_s
         self._sp_start[:] = self._setpoint
         self._goal_end[:] = self._goal
@@ -235,8 +280,9 @@ class MujocoPSM(RobotBackend):
         """
         self._check_open()
         if not (0 < width <= 1280 and 0 < height <= 960):
-            raise RobotError(f"render: width, height must be in 1..1280, 1..960, "
-                             f"got {width}, {height}")
+            raise RobotError(
+                f"render: width, height must be in 1..1280, 1..960, got {width}, {height}"
+            )
         if self._mjr is None:
             self._open_gl()
         assert self._mjr is not None and self._scene is not None
@@ -244,8 +290,15 @@ class MujocoPSM(RobotBackend):
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         cam.fixedcamid = self.model.camera(camera).id
-        mujoco.mjv_updateScene(self.model, self.data, mujoco.MjvOption(), None, cam,
-                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjv_updateScene(
+            self.model,
+            self.data,
+            mujoco.MjvOption(),
+            None,
+            cam,
+            mujoco.mjtCatBit.mjCAT_ALL,
+            self._scene,
+        )
         rect = mujoco.MjrRect(0, 0, width, height)
         mujoco.mjr_render(rect, self._scene, self._mjr)
         rgb = np.empty((height, width, 3), dtype=np.uint8)
@@ -272,9 +325,12 @@ class MujocoPSM(RobotBackend):
             self._gl = gl
             self._scene = mujoco.MjvScene(self.model, maxgeom=200)
             return
-        raise RobotError("mujoco render: no offscreen OpenGL renderer is available ("
-                         + "; ".join(errors) + "). Install EGL (libegl1 + a GPU driver or "
-                         "Mesa) or OSMesa (libosmesa6), or set MUJOCO_GL=egl|osmesa.")
+        raise RobotError(
+            "mujoco render: no offscreen OpenGL renderer is available ("
+            + "; ".join(errors)
+            + "). Install EGL (libegl1 + a GPU driver or "
+            "Mesa) or OSMesa (libosmesa6), or set MUJOCO_GL=egl|osmesa."
+        )
 
     def _close(self) -> None:
         self._mjr = None

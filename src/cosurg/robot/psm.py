@@ -66,8 +66,14 @@ JAW_SPEED_MAX = 2 * np.pi
 SAFE_DISTANCE_M = 0.045
 
 #: Joint names in dVRK order.
-JOINT_NAMES = ("outer_yaw", "outer_pitch", "outer_insertion", "outer_roll",
-               "outer_wrist_pitch", "outer_wrist_yaw")
+JOINT_NAMES = (
+    "outer_yaw",
+    "outer_pitch",
+    "outer_insertion",
+    "outer_roll",
+    "outer_wrist_pitch",
+    "outer_wrist_yaw",
+)
 
 # Largest entry of FK(q) - target [m or rad] for a solved pose to count as reached.
 _POSE_TOL = 1e-7
@@ -104,6 +110,8 @@ def _link_constants() -> FloatArray:
 
 
 _A_LINKS = _link_constants()
+
+
 def _t_6_tip(tip_offset_m: float) -> FloatArray:
     """(4, 4) T_6_tip: the ``tooltip-offset`` rotation, then ``tip_offset_m`` along its z."""
     t = np.eye(4)
@@ -171,8 +179,7 @@ def forward(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     z3 = (c2 * s1, -s2, -c2 * c1)
     # Frame 5 in frame 3: x5 = (c4 s5, s4 s5, c5), z5 = (-s4, c4, 0), y5 = z5 x x5.
     f5 = ((c4 * s5, s4 * s5, c5), (c4 * c5, s4 * c5, -s5), (-s4, c4, 0.0))
-    x5, y5, z5 = (tuple(f[0] * x3[i] + f[1] * y3[i] + f[2] * z3[i] for i in range(3))
-                  for f in f5)
+    x5, y5, z5 = (tuple(f[0] * x3[i] + f[1] * y3[i] + f[2] * z3[i] for i in range(3)) for f in f5)
     # Frame 6 in frame 5: x6 = (s6, 0, c6), y6 = (c6, 0, -s6), z6 = y5.
     x6 = tuple(s6 * x5[i] + c6 * z5[i] for i in range(3))
     y6 = tuple(c6 * x5[i] - s6 * z5[i] for i in range(3))
@@ -216,8 +223,9 @@ _I3 = np.eye(3)
 _TWO_PI = 2 * math.pi
 
 
-def inverse_unclamped(T_base_tip: FloatArray, q4_ref: float = 0.0,
-                      tip_offset_m: float = JAW_TIP_M) -> FloatArray | None:
+def inverse_unclamped(
+    T_base_tip: FloatArray, q4_ref: float = 0.0, tip_offset_m: float = JAW_TIP_M
+) -> FloatArray | None:
     """Closed-form inverse kinematics through the RCM, without limits.
 
     The jaw tip and the tip orientation give the wrist-yaw axis point p6; the
@@ -306,10 +314,11 @@ class PSMKinematics:
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.safe_distance_m < _Q_HI[2] + _D_SHAFT_END):
-            raise RobotError(f"safe_distance_m: expected in [0, {_Q_HI[2] + _D_SHAFT_END}) m,"
-                             f" got {self.safe_distance_m}")
-        if not (isinstance(self.tip_offset_m, int | float)
-                and 0.0 <= self.tip_offset_m <= 0.05):
+            raise RobotError(
+                f"safe_distance_m: expected in [0, {_Q_HI[2] + _D_SHAFT_END}) m,"
+                f" got {self.safe_distance_m}"
+            )
+        if not (isinstance(self.tip_offset_m, int | float) and 0.0 <= self.tip_offset_m <= 0.05):
             raise RobotError(f"tip_offset_m: expected in [0, 0.05] m, got {self.tip_offset_m!r}")
         lo = _Q_LO.copy()
         lo[2] = max(lo[2], self.safe_distance_m - _D_SHAFT_END)
@@ -404,8 +413,10 @@ class PSMKinematics:
             if q[2] < self._cmd_lo[2]:
                 names += f" (insertion below the {self.safe_distance_m * 1e3:g} mm safe distance)"
             return IKResult(qc, True, f"joint limits: {names}")
-        if (T_target is not None
-                and np.abs(forward(qc, self.tip_offset_m) - T_target).max() > _POSE_TOL):
+        if (
+            T_target is not None
+            and np.abs(forward(qc, self.tip_offset_m) - T_target).max() > _POSE_TOL
+        ):
             return IKResult(qc, True, "pose not reachable with the wrist solution in limits")
         return IKResult(qc, False, "")
 

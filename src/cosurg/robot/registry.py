@@ -52,16 +52,19 @@ def make_robot(name: str = "kinematic", **kwargs: Any) -> RobotBackend:
     try:
         factory = _REGISTRY[name]
     except KeyError:
-        raise RobotError(f"unknown robot backend {name!r}; expected one of "
-                         f"{', '.join(registered_robots())}") from None
+        raise RobotError(
+            f"unknown robot backend {name!r}; expected one of {', '.join(registered_robots())}"
+        ) from None
     if isinstance(factory, str):
         module_name, _, attr = factory.partition(":")
         try:
             module = importlib.import_module(module_name)
         except ImportError as err:
-            raise RobotError(f"robot backend {name!r} is unavailable: {err} "
-                             f"(for mujoco: pip install 'cosurg[mujoco]'; for crtk-ros1: "
-                             f"make ros; for crtk-ros2: the cosurg[ros2] extra)") from err
+            raise RobotError(
+                f"robot backend {name!r} is unavailable: {err} "
+                f"(for mujoco: pip install 'cosurg[mujoco]'; for crtk-ros1: "
+                f"make ros; for crtk-ros2: the cosurg[ros2] extra)"
+            ) from err
         factory = getattr(module, attr)
     backend = factory(**kwargs)
     return backend

@@ -338,5 +338,9 @@ class _Shown:
 
     def _info(self) -> dict[str, Any]:
         task = self.task
-        return {"rule_set": None, "t_s": task.time_s, "alpha": float(task.controller.alpha),
-                "distance_to_path_mm": self.env._distance()}
+        return {
+            "rule_set": None,
+            "t_s": task.time_s,
+            "alpha": float(task.controller.alpha),
+            "distance_to_path_mm": self.env._distance(),
+        }

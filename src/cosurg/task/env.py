@@ -244,10 +244,7 @@ class TrajectoryFollowEnv(gym.Env[Any, np.ndarray]):
             self.observation_space = spaces.Box(-1.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         else:
             self.observation_space = spaces.Dict(  # type: ignore[assignment]
-                {
-                    k: spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
-                    for k, n in OBS_PARTS
-                }
+                {k: spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32) for k, n in OBS_PARTS}
             )
         ref = self.task.reference_path
         self._length = float(ref.s_mm[-1])
@@ -468,8 +465,9 @@ class _MplView:
         axes = self.fig.subplots(1, 2)
         self.trail: list[Any] = []
         self.tool: list[Any] = []
-        for ax, (i, j), title in zip(axes, ((0, 1), (0, 2)), ("top (x-y)", "front (x-z)"),
-                                     strict=True):
+        for ax, (i, j), title in zip(
+            axes, ((0, 1), (0, 2)), ("top (x-y)", "front (x-z)"), strict=True
+        ):
             ax.plot(ref[:, i], ref[:, j], color="0.6", lw=3, label="reference")
             ax.plot(plan[:, i], plan[:, j], "--", color="tab:blue", lw=1, label="planned")
             ax.plot([tgt[i]], [tgt[j]], "o", ms=10, mfc="none", mec="tab:green", mew=2)
@@ -566,8 +564,15 @@ class _VisView:
     def draw(self) -> None:
         task, ctrl = self.env.task, self.env.task.controller
         self.slot.write(
-            task.n_ticks, task.time_s, task.tool_mm, self.env._hand, float(ctrl.alpha),
-            int(ctrl.rule_index), False, task.robot.measured_js(), ctrl.predicted_positions,
+            task.n_ticks,
+            task.time_s,
+            task.tool_mm,
+            self.env._hand,
+            float(ctrl.alpha),
+            int(ctrl.rule_index),
+            False,
+            task.robot.measured_js(),
+            ctrl.predicted_positions,
         )
         return None
 

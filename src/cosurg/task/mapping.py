@@ -80,13 +80,20 @@ class TaskFrame:
     def __post_init__(self) -> None:
         T = np.array(self.T_base_task, dtype=np.float64)
         R_tip = np.array(self.R_base_tip, dtype=np.float64)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)) or not _is_rotation(T[:3, :3]) \
-                or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
-            raise ConfigError(f"task frame T_base_task: expected a finite rigid (4, 4) transform, "
-                              f"got {self.T_base_task}")
+        if (
+            T.shape != (4, 4)
+            or not np.all(np.isfinite(T))
+            or not _is_rotation(T[:3, :3])
+            or not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0])
+        ):
+            raise ConfigError(
+                f"task frame T_base_task: expected a finite rigid (4, 4) transform, "
+                f"got {self.T_base_task}"
+            )
         if R_tip.shape != (3, 3) or not _is_rotation(R_tip):
-            raise ConfigError(f"task frame R_base_tip: expected a proper (3, 3) rotation, "
-                              f"got {self.R_base_tip}")
+            raise ConfigError(
+                f"task frame R_base_tip: expected a proper (3, 3) rotation, got {self.R_base_tip}"
+            )
         for a in (T, R_tip):
             a.flags.writeable = False
         object.__setattr__(self, "T_base_task", T)
@@ -96,8 +103,9 @@ class TaskFrame:
         object.__setattr__(self, "_t", tuple(T[:3, 3].tolist()))
 
     @classmethod
-    def under_rcm(cls, workspace: Workspace | None = None,
-                  depth_m: float = BOX_CENTRE_DEPTH_M) -> TaskFrame:
+    def under_rcm(
+        cls, workspace: Workspace | None = None, depth_m: float = BOX_CENTRE_DEPTH_M
+    ) -> TaskFrame:
         """The box's axes parallel to the base's, its centre ``depth_m`` below the RCM."""
         ws = workspace if workspace is not None else Workspace()
         if not (math.isfinite(depth_m) and depth_m > 0.0):
@@ -166,17 +174,21 @@ class TeleopConfig:
 
     motion_scale: float = 0.2
     R_task_master: tuple[tuple[float, float, float], ...] = (
-        (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0),
+        (1.0, 0.0, 0.0),
+        (0.0, 1.0, 0.0),
+        (0.0, 0.0, 1.0),
     )
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.motion_scale) and self.motion_scale > 0.0):
-            raise ConfigError(f"teleop motion_scale: expected a finite value > 0, "
-                              f"got {self.motion_scale}")
+            raise ConfigError(
+                f"teleop motion_scale: expected a finite value > 0, got {self.motion_scale}"
+            )
         R = np.asarray(self.R_task_master, dtype=np.float64)
         if R.shape != (3, 3) or not _is_rotation(R):
-            raise ConfigError(f"teleop R_task_master: expected a proper rotation, "
-                              f"got {self.R_task_master}")
+            raise ConfigError(
+                f"teleop R_task_master: expected a proper rotation, got {self.R_task_master}"
+            )
 
 
 class Teleoperation:
@@ -230,13 +242,17 @@ class Teleoperation:
             self._handle[:] = h
         if self.engaged:
             self._hand[:] = self._anchor_hand + self._scale * (
-                self._R @ (self._handle - self._anchor_handle))
+                self._R @ (self._handle - self._anchor_handle)
+            )
         return self._hand.copy()
 
 
 def _is_rotation(R: FloatArray) -> bool:
-    return bool(np.all(np.isfinite(R)) and np.abs(R.T @ R - np.eye(3)).max() < 1e-9
-                and np.linalg.det(R) > 0.0)
+    return bool(
+        np.all(np.isfinite(R))
+        and np.abs(R.T @ R - np.eye(3)).max() < 1e-9
+        and np.linalg.det(R) > 0.0
+    )
 
 
 def _finite3(p: ArrayLike, name: str) -> FloatArray:

@@ -19,7 +19,7 @@ from cosurg.study.store import StudyStore
 
 from .conftest import pixel_variance, start_live
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 SCENE = (0, 0, 940, 720)  # the 3-D view, left of the panel, at 1280 x 720
 

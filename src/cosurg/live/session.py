@@ -476,15 +476,18 @@ def run_session(
             return not stop.ctrl_c.is_set()
 
         def run(task: Any, seed: int, device_seed: int) -> LiveTrialResult:
-            hand0 = device.reset(
-                task.reference_mm, task.start_mm, task.target_mm, tcfg.period_s, device_seed
-            )
-            task.reset(seed, hand0, device_seed)
-            publish_start(task)
+            # The pauses first (a full collection takes tens of ms, during which no sample
+            # is received), then the device's reset right before the first tick: a pause
+            # between the two would read as a device dropout and hold the whole trial.
             gc.collect()
             gc.disable()
             sched = _realtime(True)
             try:
+                hand0 = device.reset(
+                    task.reference_mm, task.start_mm, task.target_mm, tcfg.period_s, device_seed
+                )
+                task.reset(seed, hand0, device_seed)
+                publish_start(task)
                 res = run_live_trial(task, device, should_stop=stop.reason, slot=slot)
             finally:
                 _realtime(False)

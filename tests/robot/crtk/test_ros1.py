@@ -22,6 +22,8 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 from _helpers import wait_for  # noqa: E402
 
+pytestmark = pytest.mark.realtime
+
 
 def dvrk_fk(q: np.ndarray) -> np.ndarray:
     """What a dVRK publishes as measured_cp: cisst modified DH of PSM.json + the LND 400006

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[3]
 ROS2_PYTHON = Path(os.environ.get("COSURG_ROS2_PYTHON", ROOT / ".venv" / "ros2" / "bin" / "python"))
 SCRIPT = Path(__file__).with_name("_ros2_roundtrip.py")

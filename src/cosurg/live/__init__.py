@@ -2,6 +2,7 @@
 
 * :mod:`~cosurg.live.loop`: :func:`run_live_trial` on absolute deadlines, period statistics,
   the latest-value hand-off to the viewer.
+* :mod:`~cosurg.live.config`: :class:`SessionConfig` (the options of ``cosurg live``).
 * :mod:`~cosurg.live.session`: :func:`run_session` (``cosurg live``): protocol, recording
   through the study store, e-stop, resume, questionnaire.
 * :mod:`~cosurg.live.viewer`: the viser page (scene, panel, questionnaire) on its own thread.
@@ -16,8 +17,8 @@ from __future__ import annotations
 from cosurg._exports import lazy
 
 _LAZY = {
-    "SessionConfig": "session",
-    "SessionResult": "session",
+    "SessionConfig": "config",
+    "SessionResult": "config",
     "run_session": "session",
     "run_live_trial": "loop",
 }

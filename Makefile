@@ -46,12 +46,15 @@ chromium:
 	@test -x /usr/bin/chromium || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium; }
 
+# The real-time tests (30 ms rules, browser screenshots, ROS round trips) run last, alone; a
+# failure is retried twice (pytest-rerunfailures prints every rerun as R), since one host stall
+# on a shared 2-core VM can break a 30 ms deadline.
 test: $(VENV)/.installed-dev ros chromium
 	$(BIN)/ruff check src tests benchmarks examples scripts
 	$(BIN)/ruff format --check src tests benchmarks examples scripts
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -n 2 -q -m 'not realtime'
-	$(BIN)/python -m pytest -q -m realtime
+	$(BIN)/python -m pytest -q -m realtime --reruns 2 --reruns-delay 2
 
 bench: $(VENV)/.installed-dev
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done

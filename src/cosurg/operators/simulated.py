@@ -201,7 +201,7 @@ _SKILL_JITTER = 0.1
 
 
 def sample_participants(
-    n: int = 5, seed: int = 0, *, motion_scale: float = 0.2
+    n: int = 5, seed: int = 0, *, motion_scale: float = 0.2, noise_scale: float = 1.0
 ) -> list[ParticipantParams]:
     """Draw ``n`` participants P1..Pn of decreasing skill from seeded distributions.
 
@@ -209,12 +209,17 @@ def sample_participants(
         n: number of participants (>= 1).
         seed: seed of the generator; the default set is ``sample_participants()``.
         motion_scale: hand-to-tool scale applied to the tremor [-].
+        noise_scale: factor on the drawn ``sdn_coef`` and ``tremor_rms_hand_mm`` (the
+            operator's noise and tremor against the literature values), >= 0; the
+            other parameters and the random draws do not change with it.
 
     Returns:
         n :class:`ParticipantParams`, P1 the most skilled (skill quantile 0.5/n).
     """
     if int(n) < 1:
         raise ConfigError(f"sample_participants: n must be >= 1, got {n}")
+    if not (math.isfinite(noise_scale) and noise_scale >= 0.0):
+        raise ConfigError(f"sample_participants: noise_scale must be >= 0, got {noise_scale}")
     rng = np.random.default_rng(seed)
     out = []
     for i in range(int(n)):
@@ -225,6 +230,9 @@ def sample_participants(
             values[field] = best + u * (worst - best)
         for field, lo, hi in _FREE_RANGES:
             values[field] = float(rng.uniform(lo, hi))
+        if noise_scale != 1.0:
+            values["sdn_coef"] *= noise_scale
+            values["tremor_rms_hand_mm"] *= noise_scale
         out.append(
             ParticipantParams(name=f"P{i + 1}", skill=q, motion_scale=motion_scale, **values)
         )

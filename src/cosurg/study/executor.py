@@ -1,0 +1,254 @@
+"""Executors: where a sweep's or a power analysis's studies run, chosen by name.
+
+An :class:`Executor` maps a picklable function over a list of tasks and yields
+``(index, result)`` as each finishes (any order); a task's exception propagates from
+the iterator. Every result is a function of its task alone, so the executor never
+changes a number, only the wall time. :func:`check_executor` is the conformance
+check every registered executor passes.
+
+* ``local``: ``workers`` processes of this machine (``spawn`` context; the workers
+  die with the parent, as :func:`cosurg.study.runner.run_study`'s), or this process
+  for ``workers = 1``.
+* ``ray``: a Ray cluster (the ``cosurg[ray]`` extra): ``ray.init(address=ADDR)``
+  for ``host:port`` or ``auto``, or, without an address, a local one of ``workers``
+  CPUs bound to 127.0.0.1 with no dashboard and no usage statistics. An address
+  that does not answer is a :class:`~cosurg.errors.ConfigError` before any work.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import socket
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any, Protocol, Self
+
+from cosurg.errors import ConfigError, ConformanceError
+
+__all__ = [
+    "EXECUTORS",
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "check_executor",
+    "make_executor",
+]
+
+
+class Executor(Protocol):
+    """Runs tasks; a context manager that releases its workers on exit."""
+
+    name: str
+    workers: int
+
+    def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        """``(i, fn(tasks[i]))`` for every task, as they finish (any order)."""
+        ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None: ...
+
+
+class LocalExecutor:
+    """``workers`` local processes (1: this process), at most 2 x workers tasks in flight."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 2) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ConfigError(f"executor local: workers must be an integer >= 1, got {workers!r}")
+        self.workers = workers
+        self._ex: ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> Self:
+        if self.workers > 1:
+            from cosurg.study.runner import _die_with_parent
+
+            self._ex = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_die_with_parent,
+                initargs=(os.getpid(),),
+            )
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        ex, self._ex = self._ex, None
+        if ex is None:
+            return
+        if exc_type is None:
+            ex.shutdown(wait=True)
+            return
+        procs = multiprocessing.active_children()
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:  # Ctrl-C or an error: nothing keeps running
+            p.terminate()
+        for p in procs:
+            p.join(timeout=2.0)
+            if p.is_alive():
+                p.kill()
+
+    def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        if self._ex is None:
+            for i, task in enumerate(tasks):
+                yield i, fn(task)
+            return
+        pending: dict[Future[Any], int] = {}
+        todo = iter(enumerate(tasks))
+        for i, task in todo:
+            pending[self._ex.submit(fn, task)] = i
+            if len(pending) >= 2 * self.workers:
+                break
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i = pending.pop(fut)
+                yield i, fut.result()
+                nxt = next(todo, None)
+                if nxt is not None:
+                    pending[self._ex.submit(fn, nxt[1])] = nxt[0]
+
+
+def _check_address(address: str) -> None:
+    """A ``host:port`` that accepts a TCP connection within 3 s, else ConfigError."""
+    host, sep, port = address.rpartition(":")
+    if address.startswith("ray://"):
+        host, sep, port = address[len("ray://") :].rpartition(":")
+    if not sep or not port.isdigit():
+        raise ConfigError(f"--ray-address: {address!r}; expected HOST:PORT or 'auto'")
+    try:
+        socket.create_connection((host, int(port)), timeout=3.0).close()
+    except OSError as e:
+        raise ConfigError(f"--ray-address: {address}: no Ray cluster answers there ({e})") from None
+
+
+class RayExecutor:
+    """A Ray cluster: ``address`` ``host:port`` or ``auto``, or None for a local one.
+
+    Raises:
+        ConfigError: Ray is not installed, or the address does not answer.
+    """
+
+    name = "ray"
+
+    def __init__(self, workers: int = 2, address: str | None = None) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ConfigError(f"executor ray: workers must be an integer >= 1, got {workers!r}")
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError(
+                "executor ray: Ray is not installed; pip install 'cosurg[ray]'"
+            ) from None
+        if address is not None and address != "auto":
+            _check_address(address)
+        self.workers = workers
+        self.address = address
+        self._started = False
+
+    def __enter__(self) -> Self:
+        import ray
+
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no traffic off this machine
+        if ray.is_initialized():
+            return self
+        try:
+            if self.address is None:
+                ray.init(
+                    num_cpus=self.workers,
+                    include_dashboard=False,
+                    dashboard_host="127.0.0.1",
+                    _node_ip_address="127.0.0.1",
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
+            else:
+                ray.init(address=self.address, log_to_driver=False, configure_logging=False)
+        except (ConnectionError, RuntimeError) as e:
+            where = self.address or "a local cluster"
+            raise ConfigError(f"--ray-address: {where}: cannot connect ({e})") from None
+        self._started = True
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        if self._started:
+            import ray
+
+            ray.shutdown()
+            self._started = False
+
+    def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        import ray
+
+        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        window = 2 * max(1, int(ray.cluster_resources().get("CPU", self.workers)))
+        pending: dict[Any, int] = {}
+        todo = iter(enumerate(tasks))
+        for i, task in todo:
+            pending[remote.remote(task)] = i
+            if len(pending) >= window:
+                break
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    i = pending.pop(ref)
+                    yield i, ray.get(ref)
+                    nxt = next(todo, None)
+                    if nxt is not None:
+                        pending[remote.remote(nxt[1])] = nxt[0]
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+
+
+EXECUTORS: dict[str, Callable[..., Executor]] = {"local": LocalExecutor, "ray": RayExecutor}
+"""The executors by name."""
+
+
+def make_executor(name: str, workers: int = 2, address: str | None = None) -> Executor:
+    """The executor ``name`` (``local`` | ``ray``); ``address`` is Ray's only.
+
+    Raises:
+        ConfigError: unknown name, an address for ``local``, Ray missing or unreachable.
+    """
+    if name not in EXECUTORS:
+        raise ConfigError(f"--executor: {name!r}; expected one of {tuple(EXECUTORS)}")
+    if name == "local":
+        if address is not None:
+            raise ConfigError("--ray-address: only with --executor ray")
+        return LocalExecutor(workers)
+    return RayExecutor(workers, address)
+
+
+def _square(x: int) -> int:
+    """The conformance check's task (module level: every executor can ship it)."""
+    if x < 0:
+        raise ValueError(f"negative: {x}")
+    return x * x
+
+
+def check_executor(executor: Executor, n: int = 7) -> None:
+    """Conformance: every task once with its own result, errors propagate, empty is empty.
+
+    ``executor`` must be entered (inside its ``with``).
+
+    Raises:
+        ConformanceError: naming the sub-check that failed.
+    """
+    got = dict(executor.imap(_square, list(range(n))))
+    if got != {i: i * i for i in range(n)}:
+        raise ConformanceError(f"executor {executor.name}: imap results {got}, expected squares")
+    if list(executor.imap(_square, [])):
+        raise ConformanceError(f"executor {executor.name}: imap of no tasks yielded results")
+    try:
+        list(executor.imap(_square, [1, -1, 2]))
+    except Exception as e:  # Ray wraps it in a RayTaskError that is also a ValueError
+        if "negative: -1" not in str(e):
+            raise ConformanceError(
+                f"executor {executor.name}: a task's error came back as {e!r}"
+            ) from None
+    else:
+        raise ConformanceError(f"executor {executor.name}: a failing task raised nothing")

@@ -214,14 +214,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- study
 def cmd_study(args: argparse.Namespace) -> int:
-    from cosurg.study.protocol import StudyConfig
+    from cosurg.study.protocol import StudyConfig, parse_modes
     from cosurg.study.runner import StudyTerminated, run_study
 
     if args.participants < 1:
         raise ConfigError(f"--participants: {args.participants}; expected >= 1")
     if args.workers < 1:
         raise ConfigError(f"--workers: {args.workers}; expected >= 1")
-    config = StudyConfig(participants=args.participants, seed=args.seed)
+    modes = parse_modes(args.modes)
+    config = StudyConfig(participants=args.participants, seed=args.seed, modes=modes)
     try:
         res = run_study(config, args.out, resume=args.resume, workers=args.workers)
     except StudyTerminated as exc:  # SIGTERM, like Ctrl-C: one line, finished trials kept
@@ -340,6 +341,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="continue an interrupted study from its next unfinished trial",
     )
     study.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    study.add_argument(
+        "--modes",
+        default="none,simple,auto",
+        metavar="M,M,...",
+        help="arbitration modes to compare, comma-separated (default none,simple,auto; "
+        "e.g. none,simple,auto,learned:policy.npz)",
+    )
     study.set_defaults(func=cmd_study)
 
     exp = sub.add_parser("export", help="export a study database as CSV or Parquet")

@@ -15,7 +15,7 @@ from cosurg.control.learned import MLP, load_policy, save_policy
 from cosurg.errors import ConfigError
 from cosurg.operators.simulated import SimulatedParticipant, sample_participants
 from cosurg.planning import smooth_path
-from cosurg.task.arbitration_env import W_ERROR, W_SMOOTH, W_TIME, ArbitrationEnv
+from cosurg.task.arbitration_env import W_AUTHORITY, W_ERROR, W_SMOOTH, W_TIME, ArbitrationEnv
 from cosurg.task.registration import ARBITRATION_ENV_ID, register
 from cosurg.task.trajectory_follow import TaskConfig, TrialSpec, run_trial
 
@@ -137,13 +137,29 @@ def test_reward_and_delta_action():
         assert info["alpha"] == pytest.approx(new)
         d = _distance(env.task.tool_mm)
         assert r == pytest.approx(
-            -W_ERROR * d * 0.01 - W_TIME * 0.01 - W_SMOOTH * abs(new - alpha), abs=1e-9
-        )
+            -W_ERROR * d * 0.01 - W_TIME * 0.01 - W_SMOOTH * abs(new - alpha)
+            - W_AUTHORITY * new * 0.01,
+            abs=1e-9,
+        )  # fmt: skip
         alpha = new
     env = ArbitrationEnv(**PATHS, action="absolute")
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([-0.6], np.float32))
     assert info["alpha"] == pytest.approx(0.2)
+
+
+def test_authority_term_is_the_weighted_integral_of_alpha():
+    """Only the authority term on: r = -w_authority * alpha * dt, alpha = (a + 1) / 2."""
+    env = ArbitrationEnv(**PATHS, action="absolute", w_error=0.0, w_time=0.0, w_smooth=0.0,
+                         w_authority=2.0)  # fmt: skip
+    env.reset(seed=0)
+    total = 0.0
+    for a, alpha in ((0.5, 0.75), (-1.0, 0.0), (0.25, 0.625)):  # exact in float32
+        _, r, _, _, info = env.step(np.array([a], np.float32))
+        assert info["alpha"] == pytest.approx(alpha)
+        assert r == pytest.approx(-2.0 * alpha * 0.01, abs=1e-12)
+        total += r
+    assert total == pytest.approx(-2.0 * (0.75 + 0.0 + 0.625) * 0.01)  # -w * integral of alpha
 
 
 def test_truncates_at_the_time_limit_and_rejects_bad_settings():
@@ -157,6 +173,7 @@ def test_truncates_at_the_time_limit_and_rejects_bad_settings():
         {"action": "x"},
         {"max_delta_alpha": 0.0},
         {"w_time": -1.0},
+        {"w_authority": float("nan")},
         {"n_participants": 0},
         {"paths": (5,)},
         {"render_mode": "human"},

@@ -49,6 +49,17 @@ METRIC_LABELS: dict[str, str] = {
 }
 TASK_LABELS: dict[str, str] = {"1": "Task 1 (no disturbance)", "2": "Task 2 (step disturbance)"}
 _MODE_COLOURS: dict[str, str] = {"none": "#9e9e9e", "simple": "#4c72b0", "auto": "#dd8452"}
+_EXTRA_COLOURS: tuple[str, ...] = ("#55a868", "#8172b3", "#c44e52", "#937860", "#da8bc3")
+
+
+def _colour(mode: str, modes: Sequence[str]) -> str:
+    """The paper's modes keep their colours; added modes take the next free ones."""
+    if mode in _MODE_COLOURS:
+        return _MODE_COLOURS[mode]
+    extra = [m for m in modes if m not in _MODE_COLOURS]
+    return _EXTRA_COLOURS[extra.index(mode) % len(_EXTRA_COLOURS)]
+
+
 _RULES: tuple[tuple[str, str], ...] = (
     ("conservative", "#4daf4a"),
     ("moderate", "#ffb000"),
@@ -147,21 +158,27 @@ def representative_trial(rep: Representative) -> Figure:
 
 
 def metrics_by_mode(
-    trials: Sequence[Mapping[str, Any]], stats: Mapping[tuple[str, str], MetricSummary]
+    trials: Sequence[Mapping[str, Any]],
+    stats: Mapping[tuple[str, str], MetricSummary],
+    modes: Sequence[str] = DEFAULT_MODES,
 ) -> Figure:
-    """Fig. 8: box plots of the three metrics by task and mode, Dunn bars for p < 0.05."""
+    """Fig. 8: box plots of the three metrics by task and mode, Dunn bars for p < 0.05.
+
+    ``modes``: the modes drawn, in order (the paper's three, then any added ones).
+    """
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
     tasks = sorted({str(r.get("task")) for r in trials})
     fig = Figure(figsize=(14.0, 4.8), layout="constrained")
     axes = fig.subplots(1, len(FIG8_METRICS))
-    k = len(DEFAULT_MODES)
+    modes = tuple(modes)
+    k = len(modes)
     for ax, metric in zip(axes, FIG8_METRICS, strict=True):
         top = -math.inf
         bottom = math.inf
         for ti, task in enumerate(tasks):
-            for mi, mode in enumerate(DEFAULT_MODES):
+            for mi, mode in enumerate(modes):
                 v = trial_values(trials, metric, task=task, mode=mode)
                 if v.size == 0:
                     continue
@@ -170,7 +187,7 @@ def metrics_by_mode(
                     [v], positions=[ti * (k + 1) + mi], widths=0.7, patch_artist=True,
                     medianprops={"color": "k"}, flierprops={"ms": 3},
                 )  # fmt: skip
-                bp["boxes"][0].set_facecolor(_MODE_COLOURS.get(mode, "w"))
+                bp["boxes"][0].set_facecolor(_colour(mode, modes))
         if not math.isfinite(top):
             ax.set_title(METRIC_LABELS[metric] + " (no data)")
             continue
@@ -182,14 +199,10 @@ def metrics_by_mode(
                 continue
             y = level
             for pr in ms.kruskal.pairwise:
-                if (
-                    not pr.p_adjusted < SIGNIFICANCE
-                    or pr.a not in DEFAULT_MODES
-                    or pr.b not in DEFAULT_MODES
-                ):
+                if not pr.p_adjusted < SIGNIFICANCE or pr.a not in modes or pr.b not in modes:
                     continue
-                x0 = ti * (k + 1) + DEFAULT_MODES.index(pr.a)
-                x1 = ti * (k + 1) + DEFAULT_MODES.index(pr.b)
+                x0 = ti * (k + 1) + modes.index(pr.a)
+                x1 = ti * (k + 1) + modes.index(pr.b)
                 ax.plot(
                     [x0, x0, x1, x1], [y, y + 0.02 * span, y + 0.02 * span, y], color="k", lw=0.9
                 )
@@ -199,6 +212,6 @@ def metrics_by_mode(
         ax.set_xticklabels([TASK_LABELS.get(t, f"Task {t}").replace(" (", "\n(") for t in tasks])
         ax.set_title(METRIC_LABELS[metric], fontsize=10)
         ax.grid(axis="y", alpha=0.3)
-    handles = [Patch(facecolor=_MODE_COLOURS[m], edgecolor="k", label=m) for m in DEFAULT_MODES]
+    handles = [Patch(facecolor=_colour(m, modes), edgecolor="k", label=m) for m in modes]
     fig.legend(handles=handles, loc="outside lower center", ncol=k)
     return fig

@@ -10,6 +10,11 @@ thousands of simulated studies.
 
 A finding whose data are missing is "not testable"; the comparisons of modes use
 Kruskal-Wallis with Dunn's multiple comparisons (Bonferroni), as the paper does.
+
+A study that adds modes to the paper's three (``learned:FILE``, ...) compares each
+added mode with the paper's modes in :func:`mode_comparisons`: per task and metric,
+Dunn's test over all the study's modes, and whether the added mode is better, worse
+or not significantly different.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ __all__ = [
     "Comparison",
     "Finding",
     "FindingSpec",
+    "ModeComparison",
     "StudyNumbers",
     "Verdict",
     "as_float",
@@ -42,6 +48,7 @@ __all__ = [
     "fmt_num",
     "fmt_p",
     "mean_sd",
+    "mode_comparisons",
     "trial_values",
 ]
 
@@ -502,4 +509,69 @@ def evaluate_findings(
     for spec in specs:
         verdict, text = _EVALUATORS[spec.comparison](spec, numbers)
         out.append(Finding(spec.finding, spec.paper, text, _criterion(spec), verdict, spec.name))
+    return tuple(out)
+
+
+# ------------------------------------------------------------------ added modes
+HIGHER_IS_BETTER: frozenset[str] = frozenset({"ldlj", "sparc"})
+"""Metrics where a higher median is better (smoothness, closer to 0); lower elsewhere."""
+
+
+@dataclass(frozen=True)
+class ModeComparison:
+    """An added mode against one other mode, in one task and metric (Dunn, all modes).
+
+    ``verdict`` is ``better``/``worse`` (Dunn p < :data:`SIGNIFICANCE`, by the medians
+    and the metric's direction), ``no significant difference``, or ``not testable``.
+    """
+
+    task: str
+    metric: str
+    mode: str
+    other: str
+    median: float
+    other_median: float
+    p_adjusted: float
+    stars: str
+    verdict: str
+
+
+def mode_comparisons(
+    stats: Iterable[MetricSummary], mode: str, others: Sequence[str], metrics: Sequence[str]
+) -> tuple[ModeComparison, ...]:
+    """``mode`` against each of ``others`` per task (in the stats' order) and metric.
+
+    Args:
+        stats: summaries over all of the study's modes (the Dunn p values are those of
+            the study's family of comparisons, Bonferroni over all its pairs).
+        mode: the added mode's label.
+        others: the modes to compare it with (e.g. the paper's three).
+        metrics: the metrics, in order.
+    """
+    index = {(str(s.task), s.metric): s for s in stats}
+    tasks = list(dict.fromkeys(str(s.task) for s in index.values()))
+    out = []
+    for task in tasks:
+        for metric in metrics:
+            ms = index.get((task, metric))
+            for other in others:
+                if ms is None:
+                    out.append(
+                        ModeComparison(task, metric, mode, other, math.nan, math.nan, math.nan,
+                                       "n/a", "not testable")
+                    )  # fmt: skip
+                    continue
+                pr = _pair(ms.kruskal.pairwise, mode, other)
+                m, mo = _median(ms, mode), _median(ms, other)
+                if pr is None or math.isnan(pr.p_adjusted) or math.isnan(m) or math.isnan(mo):
+                    verdict, p, st = "not testable", math.nan, "n/a"
+                else:
+                    p, st = pr.p_adjusted, pr.stars
+                    if not p < SIGNIFICANCE or m == mo:
+                        verdict = "no significant difference"
+                    elif (m > mo) == (metric in HIGHER_IS_BETTER):
+                        verdict = "better"
+                    else:
+                        verdict = "worse"
+                out.append(ModeComparison(task, metric, mode, other, m, mo, p, st, verdict))
     return tuple(out)

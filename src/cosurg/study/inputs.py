@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from cosurg.study.protocol import StudyConfig
     from cosurg.study.store import StudyStore
 
-__all__ = ["REPORT_METRICS", "ReportInputs", "Representative", "compute_stats"]
+__all__ = ["REPORT_METRICS", "ReportInputs", "Representative", "compute_stats", "report_modes"]
 
 FloatArray = NDArray[np.float64]
 
@@ -126,6 +126,9 @@ class ReportInputs:
             participants; empty for simulated ones.
         stats: :class:`~cosurg.study.stats.MetricSummary` per (task, metric); when
             empty, computed from ``trials`` for :data:`REPORT_METRICS`.
+        modes: the labels of the modes compared, in table order; when empty, the
+            paper's three followed by any other mode of ``trials`` in order of first
+            appearance (:func:`report_modes`).
     """
 
     study: Mapping[str, Any]
@@ -134,6 +137,10 @@ class ReportInputs:
     representative: Representative | None
     questionnaire: Sequence[LikertAnswer | Mapping[str, Any]]
     stats: tuple[MetricSummary, ...] = ()
+    modes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "modes", tuple(self.modes) or report_modes(self.trials))
 
     @classmethod
     def from_store(
@@ -152,6 +159,7 @@ class ReportInputs:
             wall_s: wall time of the run [s].
         """
         trials = store.trials(status="done")
+        modes = config.mode_labels
         study = store.study()
         people = store.participants()
         kinds = {p["kind"] for p in people}
@@ -171,14 +179,24 @@ class ReportInputs:
             paths=dict(paths),
             representative=Representative.from_store(store, config),
             questionnaire=store.answers(),
-            stats=compute_stats(trials),
+            stats=compute_stats(trials, modes),
+            modes=modes,
         )
 
     def numbers(self, stats: Sequence[MetricSummary] | None = None) -> StudyNumbers:
-        """The numbers the findings are decided on (default stats: :attr:`stats`, or
-        computed from the trials if that is empty)."""
-        if stats is None:
-            stats = self.stats or compute_stats(self.trials)
+        """The numbers the paper's findings are decided on (default stats: :attr:`stats`,
+        or computed from the trials if that is empty).
+
+        The paper's findings compare the paper's three modes, so they are decided
+        within those three (the paper's family of tests): when this study has other
+        modes, the statistics are recomputed over the paper's modes alone, and adding
+        a mode changes no verdict. The added modes are compared in
+        :func:`~cosurg.study.findings.mode_comparisons`, over all modes.
+        """
+        if self.modes != DEFAULT_MODES:
+            stats = compute_stats(self.trials, DEFAULT_MODES)
+        elif stats is None:
+            stats = self.stats or compute_stats(self.trials, self.modes)
         h = self.task_setting("shared", "horizon")
         return StudyNumbers.from_study(
             self.paths, self.trials, stats, horizon=None if h is None else int(h)
@@ -199,8 +217,17 @@ class ReportInputs:
 
 
 # ------------------------------------------------------------------ statistics
-def compute_stats(trials: Sequence[Mapping[str, Any]]) -> tuple[MetricSummary, ...]:
-    """:func:`~cosurg.study.stats.metric_summary` per task and metric with enough data."""
+def report_modes(trials: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
+    """The paper's three modes, then every other mode of ``trials`` in order of appearance."""
+    extra = dict.fromkeys(str(r.get("mode")) for r in trials if r.get("mode") is not None)
+    return DEFAULT_MODES + tuple(m for m in extra if m not in DEFAULT_MODES)
+
+
+def compute_stats(
+    trials: Sequence[Mapping[str, Any]], modes: Sequence[str] = DEFAULT_MODES
+) -> tuple[MetricSummary, ...]:
+    """:func:`~cosurg.study.stats.metric_summary` over ``modes`` per task and metric with
+    enough data."""
     tasks = list(dict.fromkeys(str(r.get("task")) for r in trials))
     out = []
     for task in tasks:
@@ -208,7 +235,7 @@ def compute_stats(trials: Sequence[Mapping[str, Any]]) -> tuple[MetricSummary, .
             if not any(metric in r for r in trials):
                 continue
             try:
-                out.append(metric_summary(trials, task, metric, DEFAULT_MODES))
+                out.append(metric_summary(trials, task, metric, tuple(modes)))
             except DataError:
                 continue  # fewer than two modes with data: the tables say "no data"
     return tuple(out)

@@ -7,7 +7,9 @@ the IRL learning curves and summary (Fig. 6), the planned paths (Fig. 2), the
 representative auto trial (Fig. 7), the box plots of the three metrics (Fig. 8),
 the statistics tables, the LMS prediction error and alpha statistics, the table
 "the paper's findings against this run" (:mod:`cosurg.study.findings`) and the
-questionnaire.
+questionnaire. A study with modes beyond the paper's three (``StudyConfig.modes``,
+e.g. ``learned:policy``) has them in every figure and table that compares modes, and
+a table of each added mode against the paper's modes.
 
 Nothing is invented: every number comes from the inputs, every finding is decided
 from this run's numbers by the criterion printed beside it, and a finding whose
@@ -29,6 +31,7 @@ import os
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import combinations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,12 +40,14 @@ from numpy.typing import NDArray
 
 from cosurg.study import figures
 from cosurg.study.findings import (
+    SIGNIFICANCE,
     Finding,
     as_float,
     evaluate_findings,
     fmt_num,
     fmt_p,
     mean_sd,
+    mode_comparisons,
     trial_values,
 )
 from cosurg.study.inputs import REPORT_METRICS, ReportInputs, Representative, compute_stats
@@ -185,6 +190,8 @@ pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:.8em;max-height:24
 .reproduced{background:#d9f2d9;font-weight:600}
 .not-reproduced{background:#f8d7d7;font-weight:600}
 .not-testable{background:#e8e8e8;font-weight:600}
+.better{background:#d9f2d9;font-weight:600}.worse{background:#f8d7d7;font-weight:600}
+.no-significant-difference{background:#e8e8e8;font-weight:600}
 .note{color:#555;font-size:.9em}nav ol{columns:2}
 .grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(480px,1fr));gap:.5em}
 """
@@ -348,7 +355,10 @@ def _section_metrics(
             "times of trials that never reached the target are left out.",
             "note",
         ),
-        _img(_png(figures.metrics_by_mode(inputs.trials, st)), "Fig. 8: metrics by mode and task"),
+        _img(
+            _png(figures.metrics_by_mode(inputs.trials, st, inputs.modes)),
+            "Fig. 8: metrics by mode and task",
+        ),
     ]
 
 
@@ -370,7 +380,8 @@ def _pair_text(pr: PairwiseResult | None, effect: str) -> str:
 def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) -> list[str]:
     if not stats:
         return [_para("No statistics: too few trials.")]
-    pairs = [("none", "simple"), ("none", "auto"), ("simple", "auto")]
+    modes = inputs.modes
+    pairs = list(combinations(modes, 2))
     out = [
         _para(
             "Medians [Q1, Q3] per mode. Kruskal-Wallis across modes over all trials (the "
@@ -391,7 +402,7 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
             label = _LABELS.get(ms.metric, ms.metric)
             rows_kw.append(
                 [label]
-                + [_group_text(ms, m) for m in DEFAULT_MODES]
+                + [_group_text(ms, m) for m in modes]
                 + [
                     f"H({kw.df}) = {_num(kw.statistic)}",
                     f"{_p(kw.p)} {kw.stars}",
@@ -409,7 +420,7 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
         out.append(f"<h3>{html.escape(_TASKS.get(task, f'Task {task}'))}</h3>")
         out.append(
             _table(
-                ["metric", *(f"{m}: median [IQR]" for m in DEFAULT_MODES), "Kruskal-Wallis",
+                ["metric", *(f"{m}: median [IQR]" for m in modes), "Kruskal-Wallis",
                  "p", "ε²", *(f"Dunn {a}–{b}" for a, b in pairs), "note"],
                 rows_kw,
             )
@@ -427,13 +438,13 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
     rows = []
     for task in sorted({str(r.get("task")) for r in inputs.trials}):
         cells = [_TASKS.get(task, f"Task {task}")]
-        for mode in DEFAULT_MODES:
+        for mode in modes:
             sel = [r for r in inputs.trials if str(r.get("task")) == task and r.get("mode") == mode]
             miss = sum(1 for r in sel if not math.isfinite(_float(r.get("completion_time_s"))))
             cells.append(f"{miss} of {len(sel)}")
         rows.append(cells)
     out.append("<h3>Trials that never reached the target (completion time NaN)</h3>")
-    out.append(_table(["task", *DEFAULT_MODES], rows))
+    out.append(_table(["task", *modes], rows))
     return out
 
 
@@ -457,7 +468,7 @@ def _section_prediction(inputs: ReportInputs) -> list[str]:
     ]
     rows = []
     for task in sorted({str(r.get("task")) for r in inputs.trials}):
-        for mode in DEFAULT_MODES:
+        for mode in inputs.modes:
             sel = {"task": task, "mode": mode}
             rows.append(
                 (
@@ -479,6 +490,45 @@ def _section_prediction(inputs: ReportInputs) -> list[str]:
         )
     )  # fmt: skip
     out.append(_para("Mean ± SD over trials.", "note"))
+    return out
+
+
+def _section_added_modes(inputs: ReportInputs, stats: Sequence[MetricSummary]) -> list[str]:
+    """Each mode beyond the paper's three against the paper's (Dunn over all modes)."""
+    added = [m for m in inputs.modes if m not in DEFAULT_MODES]
+    if not added:
+        return []
+    paper = [m for m in inputs.modes if m in DEFAULT_MODES]
+    out = [
+        "<h3>The added modes against the paper's</h3>",
+        _para(
+            f"{', '.join(added)} against {', '.join(paper) or 'no paper mode'}: median of "
+            "the added mode vs the other's, Dunn's multiple comparisons (Bonferroni) after "
+            f"Kruskal-Wallis over all {len(inputs.modes)} modes of this run. better/worse: "
+            f"p < {SIGNIFICANCE:g}, by the medians (lower path error and time, higher LDLJ "
+            "are better); otherwise no significant difference. The paper's findings above "
+            "are decided within the paper's three modes, as in the paper.",
+            "note",
+        ),
+    ]
+    rows = []
+    for mode in added:
+        for c in mode_comparisons(stats, mode, paper, figures.FIG8_METRICS):
+            rows.append(
+                (
+                    c.mode,
+                    _TASKS.get(c.task, f"Task {c.task}"),
+                    _LABELS.get(c.metric, c.metric),
+                    c.other,
+                    f"{_num(c.median)} vs {_num(c.other_median)}",
+                    "n/a" if math.isnan(c.p_adjusted) else f"{_p(c.p_adjusted)} {c.stars}",
+                    _Cell(c.verdict, c.verdict.replace(" ", "-")),
+                )
+            )
+    out.append(
+        _table(("mode", "task", "metric", "against", "median vs median", "Dunn p", "verdict"),
+               rows, "findings")
+    )  # fmt: skip
     return out
 
 
@@ -523,7 +573,7 @@ def _section_questionnaire(inputs: ReportInputs) -> list[str]:
     ]
     rows = []
     for key in LIKERT_STATEMENTS:
-        for mode in DEFAULT_MODES:
+        for mode in inputs.modes:
             v = np.asarray(
                 [a.score for a in answers if a.statement == key and a.mode == mode], float
             )
@@ -550,7 +600,7 @@ def build_report(inputs: ReportInputs, out_path: str | os.PathLike[str]) -> Path
     path = Path(out_path)
     if path.is_dir():
         path = path / "report.html"
-    stats = tuple(inputs.stats) or compute_stats(inputs.trials)
+    stats = tuple(inputs.stats) or compute_stats(inputs.trials, inputs.modes)
     st = _index(stats)
     builders: dict[str, Callable[[], list[str]]] = {
         "study": lambda: _section_study(inputs),
@@ -560,7 +610,10 @@ def build_report(inputs: ReportInputs, out_path: str | os.PathLike[str]) -> Path
         "metrics": lambda: _section_metrics(inputs, st),
         "statistics": lambda: _section_statistics(inputs, stats),
         "prediction": lambda: _section_prediction(inputs),
-        "findings": lambda: _section_findings(evaluate_findings(inputs.numbers(stats))),
+        "findings": lambda: (
+            _section_findings(evaluate_findings(inputs.numbers(stats)))
+            + _section_added_modes(inputs, stats)
+        ),
         "questionnaire": lambda: _section_questionnaire(inputs),
     }
     body = []

@@ -42,7 +42,7 @@ from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +54,7 @@ from cosurg.errors import ConfigError, StoreError
 from cosurg.study.lock import FolderLock
 from cosurg.study.outcome import trial_outcome
 from cosurg.study.paths import LearnedPath, learn_paths, missing_paths
-from cosurg.study.protocol import StudyConfig, TrialPlan, design
+from cosurg.study.protocol import MODES, StudyConfig, TrialPlan, design
 from cosurg.study.store import DESIGN_COLUMNS, StudyStore
 
 __all__ = [
@@ -266,7 +266,9 @@ def _check_existing(db_path: Path, wanted: dict[str, Any], plans: Sequence[Trial
     """
     with StudyStore.open(db_path) as store:
         stored = store.study()
-        diff = _config_diff(stored["config"], wanted)
+        # a database from before StudyConfig.modes ran the paper's three modes
+        stored_config = {"modes": list(MODES), "mode_sha256": {}, **stored["config"]}
+        diff = _config_diff(stored_config, wanted)
         if stored["package_version"] != __version__:
             diff.append(
                 f"package version: stored {stored['package_version']}, running {__version__}"
@@ -356,7 +358,7 @@ def run_study(
                 params = {p["id"]: p["params"] for p in store.participants()}
                 calls = [
                     (
-                        plan,
+                        replace(plan, mode=config.arbitration_mode(plan.mode)),  # label -> FILE
                         config.task_config,
                         stored_paths[plan.path],
                         params[plan.participant],

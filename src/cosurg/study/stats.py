@@ -1,4 +1,7 @@
-"""Statistics of the user study across the three modes (paper Sec. V-B, Fig. 8).
+"""Statistics of the user study across its modes (paper Sec. V-B, Fig. 8).
+
+The modes are the paper's three (:data:`DEFAULT_MODES`) unless a study adds more
+(``StudyConfig.modes``); every test runs over all the modes it is given.
 
 For each task and metric:
 
@@ -58,6 +61,7 @@ __all__ = [
 ]
 
 DEFAULT_MODES: tuple[str, ...] = ("none", "simple", "auto")
+"""The paper's three modes (Table I), in table order."""
 
 FloatArray = NDArray[np.float64]
 

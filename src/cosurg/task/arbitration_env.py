@@ -18,10 +18,18 @@ fixed), and the trial seed (the disturbance direction and the participant's nois
   alpha <- clip(alpha + a * max_delta_alpha, alpha_min, alpha_max) (0.05 per 10 ms: from
   0 to 1 in 0.2 s); ``action="absolute"``: alpha = (a + 1) / 2, clipped.
 * **Reward** per tick, with the weights of the constructor:
-  ``-w_error * d_ref_mm * period_s - w_time * period_s - w_smooth * |alpha_k - alpha_{k-1}|``,
-  where d_ref is the distance [mm] of the measured tool to the reference path (so the
+  ``-w_error * d_ref_mm * period_s - w_time * period_s - w_smooth * |alpha_k - alpha_{k-1}|
+  - w_authority * alpha_k * period_s``,
+  where d_ref is the distance [mm] of the measured tool to the reference path. The
   return is minus the study's integrated path error [mm s], minus ``w_time`` times the
-  completion time [s], minus ``w_smooth`` times alpha's total variation).
+  completion time [s], minus ``w_smooth`` times alpha's total variation, minus
+  ``w_authority`` times the integral of alpha [s]: the **authority term**. Shared
+  control that takes the operator out is not shared control: without the term, the
+  best policy hands the autonomy (which follows the planned path) nearly all the
+  authority. With it, authority has a price: raising alpha by 0.1 for a second is worth
+  it only if it saves at least ``0.1 * w_authority / w_error`` mm s of path error; at the
+  default weights (``w_authority = w_error = 1``), full authority costs as much as being
+  1 mm off the path, the operator's own error has to justify the autonomy's share.
 * **Termination**: success (the tool within ``target_radius_mm`` of the target);
   truncation at ``time_limit_s``.
 * **info**: ``alpha``, ``participant``, ``path``, ``disturbance``, ``trial_seed``,
@@ -64,6 +72,9 @@ W_TIME = 0.5
 """Default weight of the completion time [1 / s]."""
 W_SMOOTH = 0.2
 """Default weight of alpha's total variation."""
+W_AUTHORITY = 1.0
+"""Default weight of the authority term, the integral of alpha [1 / s]: full authority
+for 1 s costs as much as 1 mm s of path error (at ``w_error = 1``)."""
 MAX_DELTA_ALPHA = 0.05
 """Default largest change of alpha per tick (``action="delta"``)."""
 
@@ -97,7 +108,8 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         n_participants: size of the participant set drawn from per episode.
         action: ``"delta"`` (default) or ``"absolute"``.
         max_delta_alpha: largest change of alpha per tick with ``"delta"``.
-        w_error, w_time, w_smooth: reward weights (module docstring).
+        w_error, w_time, w_smooth, w_authority: reward weights (module docstring);
+            ``weights`` holds them in this order.
         reference_mm: (M, 3) one reference path [mm] instead of the bundled ones.
         planned_mm: (K, 3) its planned path; learned from it if omitted.
         render_mode: None or ``"rgb_array"`` (the task drawn with matplotlib, as
@@ -118,6 +130,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         w_error: float = W_ERROR,
         w_time: float = W_TIME,
         w_smooth: float = W_SMOOTH,
+        w_authority: float = W_AUTHORITY,
         reference_mm: ArrayLike | None = None,
         planned_mm: ArrayLike | None = None,
         render_mode: str | None = None,
@@ -136,6 +149,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
             ("w_error", w_error),
             ("w_time", w_time),
             ("w_smooth", w_smooth),
+            ("w_authority", w_authority),
         ):
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise ConfigError(f"ArbitrationEnv {name}: expected a finite value >= 0, got {v!r}")
@@ -152,7 +166,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self.config = cfg = config if config is not None else TaskConfig()
         self.action_type = action
         self.max_delta_alpha = float(max_delta_alpha)
-        self.weights = (float(w_error), float(w_time), float(w_smooth))
+        self.weights = (float(w_error), float(w_time), float(w_smooth), float(w_authority))
         self.n_participants = n_participants
         self.render_mode = render_mode
         if reference_mm is None:
@@ -283,9 +297,9 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         self._e1, self._l1, self._d1 = self._e, self._l, self._d
         self._e, self._l, self._d = float(ctrl.e_deg), float(ctrl.l_mm), float(ctrl.d_mm)
         d = self._distance()
-        w_e, w_t, w_s = self.weights
+        w_e, w_t, w_s, w_a = self.weights
         dt = self.config.period_s
-        reward = -w_e * d * dt - w_t * dt - w_s * abs(new - old)
+        reward = -w_e * d * dt - w_t * dt - w_s * abs(new - old) - w_a * new * dt
         terminated = task.success
         truncated = task.done and not terminated
         return self._observe(), float(reward), terminated, truncated, self._info(d)

@@ -243,6 +243,51 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- sweep, power
+def _executor_args(args: argparse.Namespace) -> dict[str, Any]:
+    if args.workers < 1:
+        raise ConfigError(f"--workers: {args.workers}; expected >= 1")
+    return {"executor": args.executor, "workers": args.workers, "address": args.ray_address}
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from cosurg.study.sweep import load_spec, run_sweep
+
+    spec = load_spec(args.spec, studies=args.studies, seed=args.seed)  # checked before any work
+    print(
+        f"sweep: {len(spec.points)} points x {spec.studies} studies, seed {spec.seed}",
+        file=sys.stderr,
+    )
+    files = run_sweep(spec, args.out, resume=args.resume, **_executor_args(args))
+    for name, path in files.items():
+        print(f"{name}: {path.resolve()}")
+    return 0
+
+
+def cmd_power(args: argparse.Namespace) -> int:
+    from cosurg.study.power import describe, parse_range, run_power
+    from cosurg.study.sweep import load_base
+
+    ns = parse_range(args.participants)
+    if args.seed < 0:
+        raise ConfigError(f"--seed: {args.seed}; expected an integer >= 0")
+    base = load_base(args.config) if args.config else None
+    res = run_power(
+        ns, args.studies, args.out, seed=args.seed, findings=args.finding, base=base,
+        resume=args.resume, **_executor_args(args),
+    )  # fmt: skip
+    for line in describe(res, ns):
+        print(line)
+    return 0
+
+
+def _add_executor(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--executor", choices=("local", "ray"), default="local")
+    p.add_argument("--workers", type=int, default=2, help="local processes / Ray CPUs (2)")
+    p.add_argument("--ray-address", metavar="ADDR", help="HOST:PORT or auto (default: local)")
+    p.add_argument("--resume", action="store_true", help="run only the studies not yet stored")
+
+
 # --------------------------------------------------------------------------- live, view
 def cmd_live(args: argparse.Namespace) -> int:
     from cosurg.live.session import SessionConfig, run_session
@@ -349,6 +394,24 @@ def build_parser() -> argparse.ArgumentParser:
         "e.g. none,simple,auto,learned:policy.npz)",
     )
     study.set_defaults(func=cmd_study)
+
+    sweep = sub.add_parser("sweep", help="run K simulated studies per point of a spec (TOML)")
+    sweep.add_argument("spec", metavar="SPEC.toml")
+    sweep.add_argument("--out", required=True, metavar="DIR")
+    sweep.add_argument("--studies", type=int, metavar="K", help="studies per point (spec's)")
+    sweep.add_argument("--seed", type=int, help="sweep seed (default: the spec's, else 0)")
+    _add_executor(sweep)
+    sweep.set_defaults(func=cmd_sweep)
+
+    power = sub.add_parser("power", help="power of each finding against the participants N")
+    power.add_argument("--participants", required=True, metavar="A..B", help="e.g. 3..20")
+    power.add_argument("--studies", type=int, default=200, metavar="K", help="per N (200)")
+    power.add_argument("--out", required=True, metavar="DIR")
+    power.add_argument("--seed", type=int, default=0)
+    power.add_argument("--finding", nargs="+", action="extend", metavar="NAME")
+    power.add_argument("--config", metavar="SPEC.toml", help="a spec whose [base] is used")
+    _add_executor(power)
+    power.set_defaults(func=cmd_power)
 
     exp = sub.add_parser("export", help="export a study database as CSV or Parquet")
     exp.add_argument("db", metavar="DB")

@@ -63,6 +63,7 @@ PARAMS_DTYPE = np.dtype(
         ("normalised", np.bool_),  # LMS variant flags
         ("increments", np.bool_),
         ("use_lms", np.bool_),  # run the LMS predictor inside the kernel
+        ("direction", np.int64),  # w: 0 lookahead, 1 tangent, 2 advance (DIRECTION_ERRORS)
     ]
 )
 """The kernel's scalar parameters, by name (one record)."""
@@ -403,9 +404,15 @@ def horizon(
         qx, qy, qz = nhx, nhy, nhz
         pred_tool[i, 0], pred_tool[i, 1], pred_tool[i, 2] = px, py, pz
     # fuzzy inputs
-    d, _, _, _, _, s = closest(x0, y0, z0, geo)
-    cx, cy, cz = point_at(s + p.lookahead_mm, geo)
-    wx, wy, wz = cx - x0, cy - y0, cz - z0
+    d, fx, fy, fz, j, s = closest(x0, y0, z0, geo)
+    if p.direction == 1:  # the path's tangent at the closest point
+        wx, wy, wz = geo[G_SEG, j], geo[G_SEG + 1, j], geo[G_SEG + 2, j]
+    else:
+        cx, cy, cz = point_at(s + p.lookahead_mm, geo)
+        if p.direction == 2:  # the path's own advance over the horizon
+            wx, wy, wz = cx - fx, cy - fy, cz - fz
+        else:  # from the tool to the path point m autonomy steps ahead
+            wx, wy, wz = cx - x0, cy - y0, cz - z0
     vec[4, 0], vec[4, 1], vec[4, 2] = wx, wy, wz
     vx, vy, vz = px - x0, py - y0, pz - z0
     l = math.sqrt(vx * vx + vy * vy + vz * vz)

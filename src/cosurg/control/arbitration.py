@@ -48,8 +48,10 @@ class ArbitrationConfig:
     Attributes:
         mode: ``"none"``, ``"simple"``, ``"auto"`` or ``"learned:FILE"``.
         alpha: the constant alpha of ``"simple"``, and the starting alpha of ``"auto"``
-            (the paper gives none; starting where ``"simple"`` stays makes the two
-            modes identical until the fuzzy rules first act).
+            unless ``alpha_start`` is set (the paper gives neither; starting where
+            ``"simple"`` stays makes the two modes identical until the fuzzy rules
+            first act).
+        alpha_start: the starting alpha of ``"auto"``, in [0, 1]; None (default): ``alpha``.
         alpha_min: lower clip of alpha in ``"auto"``.
         alpha_max: upper clip of alpha in ``"auto"``.
         thresholds_mm: ``(t1, t2)`` rule-set thresholds on the distance to the path [mm].
@@ -62,6 +64,7 @@ class ArbitrationConfig:
     alpha_max: float = 1.0
     thresholds_mm: tuple[float, float] = (0.2, 0.4)
     fuzzy: FuzzyConfig = field(default_factory=FuzzyConfig)
+    alpha_start: float | None = None
 
     def __post_init__(self) -> None:
         check_arbitration_mode(self.mode)
@@ -72,6 +75,11 @@ class ArbitrationConfig:
             )
         if not 0.0 <= self.alpha <= 1.0:
             raise ConfigError(f"arbitration alpha: expected a value in [0, 1], got {self.alpha}")
+        if self.alpha_start is not None and not 0.0 <= self.alpha_start <= 1.0:
+            raise ConfigError(
+                f"arbitration alpha_start: expected None or a value in [0, 1], "
+                f"got {self.alpha_start}"
+            )
         t1, t2 = self.thresholds_mm
         if not 0.0 <= t1 <= t2 < math.inf:
             raise ConfigError(
@@ -142,7 +150,8 @@ class FuzzyArbitration:
         self._engine: MamdaniEngine = engine(config.fuzzy)
         self._t1, self._t2 = (float(t) for t in config.thresholds_mm)
         self._lo, self._hi = float(config.alpha_min), float(config.alpha_max)
-        self._alpha0 = clip_alpha(config.alpha, self._lo, self._hi)
+        start = config.alpha if config.alpha_start is None else config.alpha_start
+        self._alpha0 = clip_alpha(start, self._lo, self._hi)
         self.rule_index = RULE_SETS.index("conservative")
 
     def initial_alpha(self) -> float:

@@ -28,7 +28,11 @@ How we read the paper (Sec. III, eq. 9, Algorithm 2), period k, tool at x_k, han
    lowers alpha whenever the direction error is small and the predicted step is
    short, in every rule set, so a good operator keeps most of the authority.
    e_theta = angle(v, w) in degrees, in [0, 180]; it is 0 when v or w is shorter
-   than 1e-12 mm (no motion has no direction error). d = |x_k - c(s)|.
+   than 1e-12 mm (no motion has no direction error). d = |x_k - c(s)|. The paper
+   does not define w; ``SharedControlConfig.direction_error`` selects the reading:
+   ``"lookahead"`` (the default, above), ``"tangent"`` (w = the direction of the
+   path's segment at c(s)) or ``"advance"`` (w = c(s + m * step) - c(s), the path's
+   own advance, blind to parallel drift).
 5. **Arbitration.** The rule set follows d; alpha <- clip(alpha + Delta alpha(e, l),
    alpha_min, alpha_max) in ``"auto"`` (constant in ``"simple"``, 0 in ``"none"``).
 6. **Command** (eq. 9). u = alpha u_a(1) + (1 - alpha) u_h with the new alpha; u_a(1)
@@ -73,6 +77,9 @@ from cosurg.workspace import Workspace
 
 FloatArray = NDArray[np.float64]
 
+DIRECTION_ERRORS: tuple[str, ...] = ("lookahead", "tangent", "advance")
+"""Readings of the direction error's path vector w (the kernel's ``direction`` index)."""
+
 
 @dataclass(frozen=True)
 class SharedControlConfig:
@@ -85,11 +92,14 @@ class SharedControlConfig:
         max_speed_mm_s: rate limit of the tool command [mm/s]; per period it is
             ``max_speed_mm_s * period_s`` (1 mm per 10 ms: four autonomy steps, above
             the hand speeds of this task), and the remainder carries over.
+        direction_error: the path vector w the direction error is measured against,
+            one of :data:`DIRECTION_ERRORS` (see the module docstring, step 4).
     """
 
     arbitration: ArbitrationConfig = field(default_factory=ArbitrationConfig)
     horizon: int = 10
     max_speed_mm_s: float = 100.0
+    direction_error: str = "lookahead"
 
     def __post_init__(self) -> None:
         if not (
@@ -101,6 +111,11 @@ class SharedControlConfig:
         v = self.max_speed_mm_s
         if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
             raise ConfigError(f"shared max_speed_mm_s: expected a finite value > 0, got {v!r}")
+        if self.direction_error not in DIRECTION_ERRORS:
+            raise ConfigError(
+                f"shared direction_error: expected one of {DIRECTION_ERRORS}, "
+                f"got {self.direction_error!r}"
+            )
 
 
 def blend(alpha: ArrayLike, u_a: ArrayLike, u_h: ArrayLike) -> FloatArray:
@@ -194,6 +209,7 @@ class SharedController:
             lo=self._lo,
             hi=self._hi,
             lookahead_mm=m * pf.step_length_mm,
+            direction=DIRECTION_ERRORS.index(config.direction_error),
         )
         if isinstance(pred, LMSPredictor) and self._fused:
             par[0]["use_lms"], par[0]["mu"], par[0]["lms_eps"] = True, pred.mu, pred.eps

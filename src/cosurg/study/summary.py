@@ -6,7 +6,7 @@ study as :func:`cosurg.study.runner.run_study` does (the same design, participan
 trial seeds, shown path and :func:`~cosurg.study.outcome.trial_outcome`), keeps each
 trial's outcome row, and decides the paper's findings on them exactly as the report
 does (:func:`~cosurg.study.inputs.compute_stats`,
-:meth:`~cosurg.study.findings.StudyNumbers.from_study`,
+:meth:`~cosurg.study.inputs.ReportInputs.numbers`,
 :func:`~cosurg.study.findings.evaluate_findings`). Its trial rows equal the full
 recording's ``trials`` rows for the same configuration, trial by trial.
 
@@ -28,9 +28,9 @@ import numpy as np
 
 from cosurg.errors import ConfigError
 from cosurg.study.findings import FINDINGS, FindingSpec, StudyNumbers, evaluate_findings
-from cosurg.study.inputs import REPORT_METRICS, compute_stats
+from cosurg.study.inputs import REPORT_METRICS, ReportInputs, compute_stats
 from cosurg.study.outcome import trial_outcome
-from cosurg.study.protocol import MODES, StudyConfig, TrialPlan, design
+from cosurg.study.protocol import StudyConfig, TrialPlan, design
 from cosurg.study.stats import MetricSummary
 
 if TYPE_CHECKING:
@@ -134,7 +134,7 @@ def run_summary_trial(
     spec = TrialSpec(
         reference_mm=shown,
         planned_mm=path.planned_mm,
-        mode=plan.mode,
+        mode=config.arbitration_mode(plan.mode),  # a label -> learned:FILE, as run_study
         disturbance=plan.disturbance,
         seed=plan.seed,
     )
@@ -146,10 +146,6 @@ def run_summary_trial(
     row = asdict(plan)
     row.update(trial_outcome(record, shown, task_config, ldlj_lowpass_hz=config.ldlj_lowpass_hz))
     return row
-
-
-def _median(ms: MetricSummary, mode: str) -> float:
-    return next((g.median for g in ms.groups if g.mode == mode), math.nan)
 
 
 def _cliff(ms: MetricSummary | None, better: str, other: str, lower: bool) -> float:
@@ -208,8 +204,8 @@ def study_metrics(
     for ms in stats:
         if ms.metric not in REPORT_METRICS:
             continue
-        for mode in MODES:
-            out[f"t{ms.task}.{ms.metric}.{mode}"] = _median(ms, mode)
+        for g in ms.groups:
+            out[f"t{ms.task}.{ms.metric}.{g.mode}"] = g.median
         out[f"t{ms.task}.{ms.metric}.kw_p"] = float(ms.kruskal.p)
     return out
 
@@ -234,13 +230,17 @@ def run_summary_study(task: StudyTask) -> StudySummary:
         run_summary_trial(plan, config, task.paths[plan.path], people[plan.participant])
         for plan in design(config)
     )
-    stats = compute_stats(trials)
-    numbers = StudyNumbers.from_study(
-        {i: task.paths[i] for i in config.paths},
-        trials,
-        stats,
-        horizon=config.task_config.shared.horizon,
+    stats = compute_stats(trials, config.mode_labels)
+    inputs = ReportInputs(
+        study={"config": config.to_dict(), "seed": config.seed},
+        trials=trials,
+        paths={i: task.paths[i] for i in config.paths},
+        representative=None,
+        questionnaire=(),
+        stats=stats,
+        modes=config.mode_labels,
     )
+    numbers = inputs.numbers()  # as the report decides them (the paper's three modes)
     found = evaluate_findings(numbers, task.findings)
     return StudySummary(
         key=task.key,

@@ -9,6 +9,9 @@
 * :mod:`~cosurg.study.findings`: the paper's findings as named specs (no matplotlib).
 * :mod:`~cosurg.study.inputs`, :mod:`~cosurg.study.figures`, :mod:`~cosurg.study.report`:
   the report.
+* :mod:`~cosurg.study.summary`: summary-only studies (per-trial metrics, no samples);
+  :mod:`~cosurg.study.executor` (local | ray); :mod:`~cosurg.study.sweep` and
+  :mod:`~cosurg.study.power`: ``cosurg sweep`` and ``cosurg power``.
 
 The names below are imported on first use (:func:`cosurg._exports.lazy`), so
 ``import cosurg.study`` and the spawned trial workers stay cheap (no scipy
@@ -51,6 +54,12 @@ _WHERE: dict[str, str] = {
     "ReportInputs": "inputs",
     "Representative": "inputs",
     "build_report": "report",
+    "StudyTask": "summary",
+    "run_summary_study": "summary",
+    "make_executor": "executor",
+    "load_spec": "sweep",
+    "run_sweep": "sweep",
+    "run_power": "power",
 }
 
 __all__ = sorted(_WHERE)

@@ -433,6 +433,56 @@ def _load_record(path: Path) -> dict[str, Any] | None:
     return rec if isinstance(rec, dict) and "verdicts" in rec else None
 
 
+def _call(call: tuple[Any, tuple[Any, ...]]) -> Any:
+    fn, args = call
+    return fn(*args)
+
+
+class _Deferred:
+    """A future of :class:`_Batch`: the first ``result()`` runs the whole batch."""
+
+    def __init__(self, batch: _Batch, i: int) -> None:
+        self._batch, self._i = batch, i
+
+    def result(self) -> Any:
+        return self._batch.result(self._i)
+
+
+class _Batch:
+    """``submit(fn, *args)`` for :func:`~cosurg.study.paths.learn_paths` on an executor:
+    the calls are collected, then run together through ``executor.imap``."""
+
+    def __init__(self, executor: Any, on_done: Any) -> None:
+        self._ex, self._on_done = executor, on_done
+        self._calls: list[tuple[Any, tuple[Any, ...]]] = []
+        self._results: dict[int, Any] | None = None
+
+    def submit(self, fn: Any, *args: Any) -> _Deferred:
+        self._calls.append((fn, args))
+        return _Deferred(self, len(self._calls) - 1)
+
+    def result(self, i: int) -> Any:
+        if self._results is None:
+            self._results = {}
+            for j, r in self._ex.imap(_call, self._calls):
+                self._results[j] = r
+                self._on_done()
+        return self._results[i]
+
+
+def _learn(config: StudyConfig, cache: Path, executor: Any, progress: bool) -> Any:
+    """The study's learned paths, the uncached IRL runs on the executor."""
+    from tqdm import tqdm
+
+    from cosurg.study.paths import learn_paths, missing_paths
+
+    n = 4 * len(missing_paths(config, cache))
+    bar = tqdm(total=n, desc="IRL runs", unit="run", file=sys.stderr, disable=not progress or not n)
+    with bar:
+        batch = _Batch(executor, lambda: bar.update(1))
+        return learn_paths(config, cache, batch.submit)
+
+
 def run_studies(
     out: Path,
     kind: str,
@@ -472,7 +522,6 @@ def run_studies(
     from tqdm import tqdm
 
     from cosurg.study.executor import make_executor
-    from cosurg.study.paths import learn_paths
 
     ex = make_executor(executor, workers, address)  # an unreachable cluster: before any work
     manifest = {
@@ -509,31 +558,36 @@ def run_studies(
             for k in range(studies)
             if _load_record(sdir / f"{_key(pt.index, k)}.json") is None
         ]
-        paths_of: dict[str, Any] = {}
-        tasks = []
-        for pt, k in todo:
-            irl_cfg = replace(pt.setup.study, seed=int(seed))
-            ck = json.dumps([irl_cfg.irl.to_dict(), irl_cfg.paths, irl_cfg.curve_episodes_deep,
-                             irl_cfg.curve_episodes_linear])  # fmt: skip
-            if ck not in paths_of:
-                paths_of[ck] = learn_paths(irl_cfg, out / "cache")
-            config = replace(pt.setup.study, seed=study_seed(seed, pt.index, k))
-            tasks.append(
-                StudyTask(
-                    _key(pt.index, k), config, paths_of[ck], pt.setup.participants, tuple(findings)
+        with ex:
+            paths_of: dict[str, Any] = {}
+            tasks = []
+            for pt, k in todo:
+                irl_cfg = replace(pt.setup.study, seed=int(seed))
+                ck = json.dumps([irl_cfg.irl.to_dict(), irl_cfg.paths, irl_cfg.curve_episodes_deep,
+                                 irl_cfg.curve_episodes_linear])  # fmt: skip
+                if ck not in paths_of:
+                    paths_of[ck] = _learn(irl_cfg, out / "cache", ex, progress)
+                config = replace(pt.setup.study, seed=study_seed(seed, pt.index, k))
+                tasks.append(
+                    StudyTask(
+                        _key(pt.index, k),
+                        config,
+                        paths_of[ck],
+                        pt.setup.participants,
+                        tuple(findings),
+                    )  # fmt: skip
                 )
-            )
-        total = len(points) * studies
-        bar = tqdm(
-            total=total, initial=total - len(tasks), desc=f"{kind} studies", unit="study",
-            file=sys.stderr, disable=not progress,
-        )  # fmt: skip
-        with bar, ex:
-            for i, summary in ex.imap(run_summary_study, tasks):
-                pt, k = todo[i]
-                rec = _summary_record(summary, pt.index, k)
-                _write_atomic(sdir / f"{summary.key}.json", json.dumps(rec))
-                bar.update(1)
+            total = len(points) * studies
+            bar = tqdm(
+                total=total, initial=total - len(tasks), desc=f"{kind} studies", unit="study",
+                file=sys.stderr, disable=not progress,
+            )  # fmt: skip
+            with bar:
+                for i, summary in ex.imap(run_summary_study, tasks):
+                    pt, k = todo[i]
+                    rec = _summary_record(summary, pt.index, k)
+                    _write_atomic(sdir / f"{summary.key}.json", json.dumps(rec))
+                    bar.update(1)
         records = []
         for pt in points:
             for k in range(studies):

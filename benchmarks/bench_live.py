@@ -22,7 +22,8 @@ import numpy as np
 from cosurg.demos import load_bundled
 from cosurg.live.loop import LiveSlot, run_live_trial
 from cosurg.live.session import _SWITCH_INTERVAL_S, _realtime
-from cosurg.live.viewer import TrialScene, Viewer
+from cosurg.live.viewer import TrialScene
+from cosurg.live.viewer_process import ViewerProcess
 from cosurg.task.trajectory_follow import TaskConfig, TrajectoryFollowTask
 
 FLAGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
@@ -45,8 +46,8 @@ def run(rate_hz: float, seconds: float, page_url_cb) -> None:
     ref = np.asarray(load_bundled(1).positions, dtype=np.float64)
     cfg = TaskConfig(period_s=1.0 / rate_hz, time_limit_s=seconds, target_radius_mm=1e-9)
     task = TrajectoryFollowTask(ref, ref, "auto", False, cfg)
-    slot = LiveSlot(cfg.shared.horizon)
-    viewer = Viewer(cfg.task_frame(), cfg.workspace, slot, port=8765)
+    slot = LiveSlot(cfg.shared.horizon, shared=True)
+    viewer = ViewerProcess(cfg.task_frame(), cfg.workspace, slot, port=8765)
     viewer.show_trial(TrialScene(ref, ref, ref[0], ref[-1], 1.0))
     page = page_url_cb(viewer.url)
     time.sleep(3.0)  # the page loads and connects

@@ -42,8 +42,17 @@ def _listeners(proto: str, port: int) -> set[str]:
     return out
 
 
-def _open(browser, url: str):
-    page = browser.new_page(viewport={"width": 1280, "height": 720})
+@pytest.fixture
+def pages(browser):
+    """Opens pages in a fresh context, closed after the test: a page left open keeps
+    rendering WebGL in software (and reconnecting) and starves the next test's page."""
+    context = browser.new_context(viewport={"width": 1280, "height": 720})
+    yield lambda url: _open(context, url)
+    context.close()
+
+
+def _open(context, url: str):
+    page = context.new_page()
     page.goto(url)
     page.wait_for_selector("canvas", timeout=180_000)
     page.get_by_text("cosurg").first.wait_for(timeout=180_000)
@@ -88,7 +97,7 @@ def _wait(pred, timeout: float, what: str) -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir):
+def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(pages, out_dir):
     from cosurg.operators.udp import UDPSender
 
     vport, uport = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
@@ -114,7 +123,7 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir
         # Binding: the page and the device listen on the loopback address only.
         assert _listeners("tcp", int(url.rsplit(":", 1)[1])) == {"127.0.0.1"}
         _wait(lambda: _listeners("udp", uport) == {"127.0.0.1"}, 30, "the udp socket")
-        page = _open(browser, url)
+        page = pages(url)
         th.start()  # valid samples: the trial starts (--autostart), the hand stands still
         time.sleep(3.0)
         before = _shot(page)
@@ -149,15 +158,16 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(browser, out_dir
     assert np.all(np.diff(m[:, 0]) > -1e-6)
 
 
-def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
+def test_questionnaire_submitted_by_clicking_lands_in_the_db(pages, out_dir):
     vport = _free_port(socket.SOCK_STREAM)
     proc, url = start_live([
         "--participant", "P03", "--out", str(out_dir), "--device", "simulated",
         "--protocol", "single", "--mode", "auto", "--autostart", "--port", str(vport),
     ])  # fmt: skip
     try:
-        page = _open(browser, url)
-        time.sleep(1.5)
+        page = pages(url)
+        page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
+        time.sleep(1.0)
         shot = _shot(page)  # mid-trial: the README's picture
         assert pixel_variance(shot, SCENE) > 20.0
         keep = os.environ.get("COSURG_SCREENSHOT")
@@ -190,21 +200,15 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(browser, out_dir):
     assert (out_dir / "report.html").exists()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known bug (issue 9, open): on this VM the trial often ends at its 30 s limit "
-    "before the page's E-STOP click is seen; status 'done' instead of 'aborted'",
-)
-def test_browser_device_and_the_page_estop(browser, out_dir):
+def test_browser_device_and_the_page_estop(pages, out_dir):
     vport = _free_port(socket.SOCK_STREAM)
     proc, url = start_live([
         "--participant", "P06", "--out", str(out_dir), "--device", "browser", "--protocol",
         "single", "--mode", "none", "--autostart", "--no-questionnaire", "--port", str(vport),
     ])  # fmt: skip
     try:
-        page = _open(browser, url)  # the page connects: the gizmo's stream starts the trial
+        page = pages(url)  # the page connects: the gizmo's stream starts the trial
         page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
-        time.sleep(1.0)
         page.get_by_role("button", name="E-STOP").click(force=True)
         code, out = _exit(proc)
         assert code == 0, out

@@ -6,6 +6,8 @@
 * :mod:`~cosurg.live.session`: :func:`run_session` (``cosurg live``): protocol, recording
   through the study store, e-stop, resume, questionnaire.
 * :mod:`~cosurg.live.viewer`: the viser page (scene, panel, questionnaire) on its own thread.
+* :mod:`~cosurg.live.viewer_process`: that page in a process of its own (what ``cosurg live``
+  runs), so that it never holds the control loop's GIL.
 * :mod:`~cosurg.live.replay_view`: ``cosurg view``, recorded trials in the browser.
 
 ``live`` sits beside ``study``: it runs trials through ``cosurg.task`` and records through

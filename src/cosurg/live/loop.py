@@ -147,17 +147,51 @@ class LiveSlot:
     bumps it to even; a reader copies the buffer and retries if the sequence moved or
     was odd. The writer never blocks and allocates nothing.
 
+    With ``shared=True`` the buffer and the sequence live in shared memory
+    (``multiprocessing.RawArray``), and the slot can be handed to a spawned process (the
+    page's, :class:`~cosurg.live.viewer_process.ViewerProcess`) as a Process argument.
+    Across processes the seqlock relies on stores becoming visible in program order
+    (x86-TSO); on a weakly ordered CPU a reader may rarely see one mixed frame (only
+    drawn, never used for control).
+
     Buffer layout (see the ``I_*`` indices): tick, time [s], tool (3) [mm], hand (3)
     [mm], alpha, rule, held, q (6), predicted (m, 3) [mm].
     """
 
     I_TICK, I_T, I_TOOL, I_HAND, I_ALPHA, I_RULE, I_HELD, I_Q, I_PRED = 0, 1, 2, 5, 8, 9, 10, 11, 17
 
-    def __init__(self, horizon: int) -> None:
+    def __init__(self, horizon: int, *, shared: bool = False, _raw: Any = None) -> None:
         self.horizon = int(horizon)
-        self.buf = np.zeros(self.I_PRED + 3 * self.horizon)
-        self.buf[self.I_RULE] = -1.0
-        self.seq = 0
+        n = self.I_PRED + 3 * self.horizon
+        if shared and _raw is None:
+            import multiprocessing.sharedctypes as sc
+
+            _raw = (sc.RawArray("d", n), sc.RawArray("q", 1))
+        self._raw = _raw
+        if _raw is None:
+            self.buf = np.zeros(n)
+            self._seq = np.zeros(1, dtype=np.int64)
+            self.buf[self.I_RULE] = -1.0
+        else:
+            self.buf = np.frombuffer(_raw[0], dtype=np.float64)
+            self._seq = np.frombuffer(_raw[1], dtype=np.int64)
+            if not shared:  # a view rebuilt in another process: keep what is there
+                return
+            self.buf[:] = 0.0
+            self.buf[self.I_RULE] = -1.0
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        if self._raw is None:
+            raise TypeError("LiveSlot: only a shared=True slot can go to another process")
+        return (LiveSlot, (self.horizon,), {"_raw": self._raw})
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(self.horizon, _raw=state["_raw"])  # type: ignore[misc]
+
+    @property
+    def seq(self) -> int:
+        """The sequence number (odd while a write is in progress)."""
+        return int(self._seq[0])
 
     def write(
         self,
@@ -172,8 +206,8 @@ class LiveSlot:
         predicted: FloatArray,
     ) -> None:
         """Publish one tick (called by the loop)."""
-        b = self.buf
-        self.seq += 1
+        b, seq = self.buf, self._seq
+        seq[0] += 1
         b[0] = k
         b[1] = t
         b[2:5] = tool
@@ -183,18 +217,18 @@ class LiveSlot:
         b[10] = held
         b[11:17] = q
         b[17:].reshape(-1, 3)[:] = predicted
-        self.seq += 1
+        seq[0] += 1
 
     def read(self, out: FloatArray | None = None, tries: int = 100) -> FloatArray | None:
         """A consistent copy of the buffer, or None if none could be had in ``tries``."""
         out = np.empty_like(self.buf) if out is None else out
         for _ in range(tries):
-            s0 = self.seq
+            s0 = int(self._seq[0])
             if s0 & 1:
                 time.sleep(0)
                 continue
             out[:] = self.buf
-            if self.seq == s0:
+            if int(self._seq[0]) == s0:
                 return out
         return None
 

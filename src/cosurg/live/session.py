@@ -275,7 +275,8 @@ def run_session(
         ConfigError, DeviceError: a bad option or an absent device.
         KeyboardInterrupt: Ctrl-C (after the running trial was committed as aborted).
     """
-    from cosurg.live.viewer import TrialScene, Viewer
+    from cosurg.live.viewer import TrialScene
+    from cosurg.live.viewer_process import ViewerProcess
     from cosurg.robot.registry import make_robot
     from cosurg.task.trajectory_follow import TrajectoryFollowTask
 
@@ -288,12 +289,12 @@ def run_session(
     old_handler: Any = None
     old_switch = sys.getswitchinterval()
     try:
-        slot = LiveSlot(tcfg.shared.horizon)
+        slot = LiveSlot(tcfg.shared.horizon, shared=True)
         device, browser_src = _make_device(cfg, study)
         robot = make_robot(cfg.robot)
         frame = tcfg.task_frame()
         if cfg.viewer:
-            viewer = Viewer(frame, tcfg.workspace, slot, host=cfg.host, port=cfg.port)
+            viewer = ViewerProcess(frame, tcfg.workspace, slot, host=cfg.host, port=cfg.port)
             if browser_src is not None:
                 ws = tcfg.workspace
                 viewer.attach_browser_source(browser_src, 0.5 * (ws.lo_mm + ws.hi_mm))

@@ -3,6 +3,7 @@
     python benchmarks/bench_rl.py                      # both parts
     python benchmarks/bench_rl.py --part trajectory --steps 300000
     python benchmarks/bench_rl.py --part arbitration --steps 200000 --out runs/arb.npz
+    python benchmarks/bench_rl.py --part compare --out runs/arb.npz   # only the table
 
 Part ``trajectory``: PPO with Stable-Baselines3's default hyper-parameters on
 ``cosurg/TrajectoryFollow-v0`` with no ``env_kwargs`` (4 envs from ``make_vec_env``);
@@ -13,9 +14,12 @@ successes within 300 k steps.
 Part ``arbitration``: PPO (default hyper-parameters) on ``cosurg/Arbitration-v0``, the
 policy exported to ``.npz`` (:func:`cosurg.control.learned.export_sb3`), then the modes
 ``none``, ``simple``, ``auto`` and ``learned:FILE`` run through :func:`run_trial` on the
-same held-out participants, paths and seeds: median path error, completion time, success.
-Target: learned median path error below auto's and none's, completion time no worse than
-auto's. Figures are printed as measured.
+same held-out participants, paths and seeds: median path error, completion time, success,
+LDLJ and the mean dominance factor alpha (the autonomy's share of the authority). The
+reward has an authority term (``w_authority`` times the integral of alpha², see
+:mod:`cosurg.task.arbitration_env`; ``--w-authority 0`` trains without it). Target:
+learned median path error below auto's and none's, completion time no worse than auto's.
+Figures are printed as measured, with the verdict on each target.
 
 Requires the ``cosurg[rl]`` extra. Uses one torch thread (the machine has 2 cores).
 """
@@ -87,7 +91,9 @@ def part_trajectory(steps: int, eval_every: int, seed: int, kwargs: dict) -> Non
     venv.close()
 
 
-def part_arbitration(steps: int, eval_every: int, seed: int, out: Path, n_eval: int) -> None:
+def part_arbitration(
+    steps: int, eval_every: int, seed: int, out: Path, n_eval: int, kwargs: dict
+) -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
@@ -95,15 +101,17 @@ def part_arbitration(steps: int, eval_every: int, seed: int, out: Path, n_eval: 
     from cosurg.control.learned import export_sb3
     from cosurg.task.registration import ARBITRATION_ENV_ID
 
-    print("== Arbitration: PPO defaults, make_vec_env(n_envs=4)")
-    venv = make_vec_env(ARBITRATION_ENV_ID, n_envs=4, seed=seed)
+    venv = make_vec_env(ARBITRATION_ENV_ID, n_envs=4, seed=seed, env_kwargs=kwargs)
+    names = ("w_error", "w_time", "w_smooth", "w_authority")
+    w = dict(zip(names, venv.envs[0].unwrapped.weights, strict=True))
+    print(f"== Arbitration: PPO defaults, make_vec_env(n_envs=4), reward weights {w}")
     model = PPO("MlpPolicy", venv, seed=seed, verbose=0)
     print(f"{'steps':>8} {'mean return (10 det. episodes)':>30} {'wall s':>7}")
     t0, done = time.perf_counter(), 0
     while done < steps:
         model.learn(eval_every, reset_num_timesteps=False, progress_bar=False)
         done = int(model.num_timesteps)
-        _, ret = _evaluate(model, ARBITRATION_ENV_ID, 10, True, {})
+        _, ret = _evaluate(model, ARBITRATION_ENV_ID, 10, True, kwargs)
         print(f"{done:8d} {ret:30.3f} {time.perf_counter() - t0:7.0f}", flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     export_sb3(model, out, venv.envs[0].unwrapped)
@@ -121,7 +129,7 @@ def compare_modes(modes, n_participants: int, seed: int, paths=(1, 2, 3, 4)) -> 
 
     cfg = TaskConfig()
     people = sample_participants(n_participants, seed)
-    rows: dict[str, list[tuple[float, float, bool, float]]] = {m: [] for m in modes}
+    rows: dict[str, list[tuple[float, float, bool, float, float]]] = {m: [] for m in modes}
     for i, params in enumerate(people):
         for path in paths:
             ref, plan = bundled_path(path)
@@ -137,22 +145,37 @@ def compare_modes(modes, n_participants: int, seed: int, paths=(1, 2, 3, 4)) -> 
                     pos = np.concatenate([ref[:1], rec.measured])
                     err = integrated_path_error(pos, t, ref).time_mm_s
                     sm = ldlj(speed_profile(pos, t), rec.period_s)
-                    rows[mode].append((err, rec.completion_time_s, rec.success, sm))
+                    rows[mode].append(
+                        (err, rec.completion_time_s, rec.success, sm, float(np.mean(rec.alpha)))
+                    )
     print(
         f"\n{n_participants} held-out participants x {len(paths)} paths x disturbance off/on, "
         "same seeds for every mode:"
     )
     print(
         f"{'mode':<40} {'median path error [mm s]':>24} {'median time [s]':>15} "
-        f"{'success':>8} {'median LDLJ':>11}"
+        f"{'success':>8} {'median LDLJ':>11} {'mean alpha':>10}"
     )
+    med: dict[str, tuple[float, float]] = {}
     for mode, r in rows.items():
         a = np.array(r, dtype=float)
+        med[mode] = (float(np.median(a[:, 0])), float(np.nanmedian(a[:, 1])))
         print(
-            f"{mode:<40} {np.median(a[:, 0]):24.3f} {np.nanmedian(a[:, 1]):15.2f} "
-            f"{int(a[:, 2].sum()):4d}/{len(a):<3d} {np.median(a[:, 3]):11.2f}",
+            f"{mode:<40} {med[mode][0]:24.3f} {med[mode][1]:15.2f} "
+            f"{int(a[:, 2].sum()):4d}/{len(a):<3d} {np.median(a[:, 3]):11.2f} "
+            f"{np.mean(a[:, 4]):10.3f}",
             flush=True,
         )
+    learned = [m for m in modes if m.startswith("learned:")]
+    for m in learned:
+        if "auto" in med and "none" in med:
+            ok_err = med[m][0] < min(med["auto"][0], med["none"][0])
+            ok_t = med[m][1] <= med["auto"][1]
+            print(
+                f"target, {m}: median path error below auto's and none's: "
+                f"{'met' if ok_err else 'NOT met'}; median time no worse than auto's: "
+                f"{'met' if ok_t else 'NOT met'}"
+            )
     return rows
 
 
@@ -208,6 +231,12 @@ def main() -> None:
     ap.add_argument("--mode", default=None, help="TrajectoryFollow mode (default: the env's)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_rl/arbitration.npz"))
     ap.add_argument("--n-eval", type=int, default=10, help="held-out participants")
+    ap.add_argument(
+        "--w-authority",
+        type=float,
+        default=None,
+        help="Arbitration-v0's w_authority (default: the env's)",
+    )
     args = ap.parse_args()
     import torch
 
@@ -217,10 +246,8 @@ def main() -> None:
     if args.part in ("trajectory", "both"):
         part_trajectory(args.steps, args.eval_every, args.seed, kwargs)
     if args.part in ("arbitration", "both"):
-        part_arbitration(args.steps, args.eval_every, args.seed, args.out, args.n_eval)
-    if args.part == "compare":
-        compare_modes(("none", "simple", "auto", f"learned:{args.out}"), args.n_eval, 10_000)
-        tick_cost(args.out)
+        arb_kwargs = {} if args.w_authority is None else {"w_authority": args.w_authority}
+        part_arbitration(args.steps, args.eval_every, args.seed, args.out, args.n_eval, arb_kwargs)
     if args.part == "compare":
         compare_modes(("none", "simple", "auto", f"learned:{args.out}"), args.n_eval, 10_000)
         tick_cost(args.out)

@@ -138,7 +138,7 @@ def test_reward_and_delta_action():
         d = _distance(env.task.tool_mm)
         assert r == pytest.approx(
             -W_ERROR * d * 0.01 - W_TIME * 0.01 - W_SMOOTH * abs(new - alpha)
-            - W_AUTHORITY * new * 0.01,
+            - W_AUTHORITY * new**2 * 0.01,
             abs=1e-9,
         )  # fmt: skip
         alpha = new
@@ -148,8 +148,8 @@ def test_reward_and_delta_action():
     assert info["alpha"] == pytest.approx(0.2)
 
 
-def test_authority_term_is_the_weighted_integral_of_alpha():
-    """Only the authority term on: r = -w_authority * alpha * dt, alpha = (a + 1) / 2."""
+def test_authority_term_is_the_weighted_integral_of_alpha_squared():
+    """Only the authority term on: r = -w_authority * alpha² * dt, alpha = (a + 1) / 2."""
     env = ArbitrationEnv(**PATHS, action="absolute", w_error=0.0, w_time=0.0, w_smooth=0.0,
                          w_authority=2.0)  # fmt: skip
     env.reset(seed=0)
@@ -157,9 +157,9 @@ def test_authority_term_is_the_weighted_integral_of_alpha():
     for a, alpha in ((0.5, 0.75), (-1.0, 0.0), (0.25, 0.625)):  # exact in float32
         _, r, _, _, info = env.step(np.array([a], np.float32))
         assert info["alpha"] == pytest.approx(alpha)
-        assert r == pytest.approx(-2.0 * alpha * 0.01, abs=1e-12)
+        assert r == pytest.approx(-2.0 * alpha**2 * 0.01, abs=1e-12)
         total += r
-    assert total == pytest.approx(-2.0 * (0.75 + 0.0 + 0.625) * 0.01)  # -w * integral of alpha
+    assert total == pytest.approx(-2.0 * (0.75**2 + 0.0 + 0.625**2) * 0.01)  # -w * int. alpha²
 
 
 def test_truncates_at_the_time_limit_and_rejects_bad_settings():

@@ -19,17 +19,19 @@ fixed), and the trial seed (the disturbance direction and the participant's nois
   0 to 1 in 0.2 s); ``action="absolute"``: alpha = (a + 1) / 2, clipped.
 * **Reward** per tick, with the weights of the constructor:
   ``-w_error * d_ref_mm * period_s - w_time * period_s - w_smooth * |alpha_k - alpha_{k-1}|
-  - w_authority * alpha_k * period_s``,
+  - w_authority * alpha_k**2 * period_s``,
   where d_ref is the distance [mm] of the measured tool to the reference path. The
   return is minus the study's integrated path error [mm s], minus ``w_time`` times the
   completion time [s], minus ``w_smooth`` times alpha's total variation, minus
-  ``w_authority`` times the integral of alpha [s]: the **authority term**. Shared
+  ``w_authority`` times the integral of alpha² [s]: the **authority term**. Shared
   control that takes the operator out is not shared control: without the term, the
   best policy hands the autonomy (which follows the planned path) nearly all the
-  authority. With it, authority has a price: raising alpha by 0.1 for a second is worth
-  it only if it saves at least ``0.1 * w_authority / w_error`` mm s of path error; at the
-  default weights (``w_authority = w_error = 1``), full authority costs as much as being
-  1 mm off the path, the operator's own error has to justify the autonomy's share.
+  authority. The term prices authority by the operator's error: if the tool's
+  deviation falls like (1 - alpha) times the operator's own deviation d_op, the cost
+  per tick ``w_error (1 - alpha) d_op + w_authority alpha²`` is least at
+  ``alpha = w_error d_op / (2 w_authority)``, so the alpha the operator's error
+  justifies grows with that error, and full authority needs d_op >= 2 w_authority /
+  w_error: 1 mm at the defaults (the paper's rule-set thresholds are 0.2 and 0.4 mm).
 * **Termination**: success (the tool within ``target_radius_mm`` of the target);
   truncation at ``time_limit_s``.
 * **info**: ``alpha``, ``participant``, ``path``, ``disturbance``, ``trial_seed``,
@@ -72,9 +74,10 @@ W_TIME = 0.5
 """Default weight of the completion time [1 / s]."""
 W_SMOOTH = 0.2
 """Default weight of alpha's total variation."""
-W_AUTHORITY = 1.0
-"""Default weight of the authority term, the integral of alpha [1 / s]: full authority
-for 1 s costs as much as 1 mm s of path error (at ``w_error = 1``)."""
+W_AUTHORITY = 0.5
+"""Default weight of the authority term, the integral of alpha² [1 / s]: with
+``w_error = 1``, an operator's deviation of 1 mm justifies full authority (module
+docstring)."""
 MAX_DELTA_ALPHA = 0.05
 """Default largest change of alpha per tick (``action="delta"``)."""
 
@@ -299,7 +302,7 @@ class ArbitrationEnv(gym.Env[np.ndarray, np.ndarray]):
         d = self._distance()
         w_e, w_t, w_s, w_a = self.weights
         dt = self.config.period_s
-        reward = -w_e * d * dt - w_t * dt - w_s * abs(new - old) - w_a * new * dt
+        reward = -w_e * d * dt - w_t * dt - w_s * abs(new - old) - w_a * new * new * dt
         terminated = task.success
         truncated = task.done and not terminated
         return self._observe(), float(reward), terminated, truncated, self._info(d)

@@ -103,11 +103,11 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(pages, out_dir):
     vport, uport = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
     proc, url = start_live([
         "--participant", "P01", "--out", str(out_dir), "--device", "udp", "--protocol",
-        "single", "--mode", "none", "--autostart", "--no-questionnaire",
+        "single", "--mode", "none", "--no-questionnaire",
         "--udp-port", str(uport), "--port", str(vport),
     ])  # fmt: skip
     sender = UDPSender(port=uport)
-    state = {"x": 0.0, "estop": False, "run": True}
+    state = {"x": 0.0, "start": False, "estop": False, "run": True}
 
     def stream() -> None:  # 200 Hz, the handle at (x, 0, 0) mm in the device frame
         try:  # a steady stream on a loaded machine (a 30 ms gap is a dropout)
@@ -115,7 +115,7 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(pages, out_dir):
         except (AttributeError, OSError):
             pass
         while state["run"]:
-            sender.send((state["x"], 0.0, 0.0), estop=state["estop"])
+            sender.send((state["x"], 0.0, 0.0), start=state["start"], estop=state["estop"])
             time.sleep(0.005)
 
     th = threading.Thread(target=stream, daemon=True)
@@ -124,10 +124,14 @@ def test_udp_hand_line_moves_the_tool_in_the_page_and_in_the_db(pages, out_dir):
         assert _listeners("tcp", int(url.rsplit(":", 1)[1])) == {"127.0.0.1"}
         _wait(lambda: _listeners("udp", uport) == {"127.0.0.1"}, 30, "the udp socket")
         page = pages(url)
-        th.start()  # valid samples: the trial starts (--autostart), the hand stands still
-        time.sleep(3.0)
+        th.start()  # valid samples, but no trial before the device's start button
+        page.get_by_text("Follow the white path").wait_for(timeout=120_000)
+        time.sleep(2.0)
         before = _shot(page)
         assert pixel_variance(before, SCENE) > 20.0  # a scene, not a blank canvas
+        state["start"] = True  # the device's start bit starts the trial
+        page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
+        state["start"] = False
         t0 = time.monotonic()
         while (s := time.monotonic() - t0) < 2.0:  # a straight 100 mm line along x
             state["x"] = 50.0 * s
@@ -200,15 +204,62 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(pages, out_dir):
     assert (out_dir / "report.html").exists()
 
 
-def test_browser_device_and_the_page_estop(pages, out_dir):
+def _gizmo_arrow(png: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Screen points (x, y) [px] of the gizmo's red (x) arrow: a point to grab near its
+    tip, and the unit direction from its base to its tip. The arrow is the most elongated
+    red-dominant blob of the 3-D view (the plane handle beside it is square)."""
+    from PIL import Image
+    from scipy import ndimage
+
+    im = np.asarray(Image.open(io.BytesIO(png)).convert("RGB").crop(SCENE), dtype=np.float64)
+    r, g, b = im[..., 0], im[..., 1], im[..., 2]
+    lab, n = ndimage.label((r > 40) & (r > 1.8 * g) & (r > 1.3 * b))
+    best, arrow = 0.0, None
+    for k in range(1, n + 1):
+        ys, xs = np.nonzero(lab == k)
+        if xs.size < 30:
+            continue
+        pts = np.column_stack([xs, ys]).astype(np.float64)
+        cov = np.cov((pts - pts.mean(0)).T)
+        ev, evec = np.linalg.eigh(cov)
+        elongation = float(np.sqrt(ev[1] / max(ev[0], 1e-9)))
+        if elongation > best:
+            best, arrow = elongation, (k, pts, evec[:, 1])
+    assert arrow is not None and best > 2.5, f"no gizmo arrow in the view (elongation {best})"
+    k, pts, axis = arrow
+    proj = (pts - pts.mean(0)) @ axis
+    lo, hi = pts[np.argmin(proj)], pts[np.argmax(proj)]
+    ys, xs = np.nonzero((lab > 0) & (lab != k))
+    assert xs.size > 0, "no gizmo plane handle beside the arrow"
+    others = np.array([xs.mean(), ys.mean()])
+    # the tip is the end farther from the gizmo's centre (where the plane handle is)
+    tip, base = (hi, lo) if np.linalg.norm(hi - others) > np.linalg.norm(lo - others) else (lo, hi)
+    grab = base + 0.7 * (tip - base)
+    return grab, (tip - base) / np.linalg.norm(tip - base)
+
+
+def test_the_page_starts_a_trial_the_gizmo_drives_it_and_the_estop_ends_it(pages, out_dir):
     vport = _free_port(socket.SOCK_STREAM)
     proc, url = start_live([
         "--participant", "P06", "--out", str(out_dir), "--device", "browser", "--protocol",
-        "single", "--mode", "none", "--autostart", "--no-questionnaire", "--port", str(vport),
+        "single", "--mode", "none", "--no-questionnaire", "--port", str(vport),
     ])  # fmt: skip
     try:
-        page = pages(url)  # the page connects: the gizmo's stream starts the trial
+        page = pages(url)
+        page.get_by_text("Follow the white path").wait_for(timeout=120_000)
+        time.sleep(2.0)
+        grab, direction = _gizmo_arrow(_shot(page))
+        page.get_by_role("button", name="Start").click(force=True)
         page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
+        x0, y0 = float(grab[0]), float(grab[1])
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        for k in range(1, 21):  # 80 px along the arrow, over about a second
+            d = 4.0 * k * direction
+            page.mouse.move(x0 + float(d[0]), y0 + float(d[1]))
+            time.sleep(0.05)
+        page.mouse.up()
+        time.sleep(1.0)
         page.get_by_role("button", name="E-STOP").click(force=True)
         code, out = _exit(proc)
         assert code == 0, out
@@ -221,5 +272,12 @@ def test_browser_device_and_the_page_estop(pages, out_dir):
         rec = store.samples(row["id"])
     assert row["status"] == "aborted" and stats["abort_reason"] == "page"
     assert stats["device"] == "browser" and len(rec["t"]) > 10
-    # Nobody dragged the gizmo: the tool stayed at the start.
-    assert np.abs(rec["measured"] - rec["measured"][0]).max() < 1e-6
+    # The dragged arrow moved the tool along one axis of the scene, by millimetres.
+    move = rec["measured"][-1] - rec["measured"][0]
+    assert np.linalg.norm(move) > 2.0, move
+    assert np.abs(move).max() > 0.95 * np.linalg.norm(move), move
+    # viser sends the gizmo at ~10-20 Hz; interpolated, the hand (before the controller's
+    # rate limit) moves in many small steps at 100 Hz, not one jump per event.
+    hand = rec["hand"]
+    steps = np.linalg.norm(np.diff(hand, axis=0), axis=1)
+    assert steps.max() < 0.1 * np.linalg.norm(hand[-1] - hand[0]), steps.max()

@@ -132,6 +132,54 @@ def test_check_robot_names_the_broken_sub_check(backend, sub_check):
         check_robot(backend())
 
 
+class _Resyncs(KinematicPSM):
+    """Like a CRTK bridge: ``jump_at`` steps into its first servo_jp, its setpoint restarts
+    0.1 rad away, where the arm went meanwhile (its ``measured_stamp_s`` then says the
+    time that took, unless ``stamped`` is False). With ``hold_at``, it exposes ``holds``
+    and counts a hold (silence) at that step; without, it has no ``holds`` at all."""
+
+    def __init__(self, jump_at: int = 10, hold_at: int | None = None, stamped: bool = True):
+        super().__init__()
+        if hold_at is not None:
+            self.holds, self.holding = 0, False
+        self._jump_at, self._hold_at, self._stamped, self._n = jump_at, hold_at, stamped, -1
+        self._held_s = 0.0
+
+    @property
+    def measured_stamp_s(self) -> float:
+        return self.time_s + self._held_s
+
+    def servo_jp(self, q):
+        self._n = max(self._n, 0)
+        return super().servo_jp(q)
+
+    def _advance(self, dt: float) -> float:
+        if self._n < 0:
+            return super()._advance(dt)
+        self._n += 1
+        if self._n == self._hold_at:
+            self.holds += 1
+        if self._n == self._jump_at:
+            self._setpoint[0] += 0.1  # 0.1 rad in one step: > 5x the limit x dt
+            self._held_s += 2 * 0.1 / self.kinematics.speed_limits[0] if self._stamped else 0.0
+            return dt
+        return super()._advance(dt)
+
+
+def test_check_servo_jp_allows_a_setpoint_restart_only_across_a_hold():
+    assert 0.1 > 5 * PSMKinematics().speed_limits[0] * 0.01
+    check_robot(_Resyncs(jump_at=10, hold_at=10))  # the restart is the hold's: passes
+    setpoint = r"_Resyncs: servo_jp: speed limit exceeded by the setpoint: step \[0\.1"
+    with pytest.raises(ConformanceError, match=setpoint):  # no holds attribute (kinematic-like)
+        check_robot(_Resyncs(jump_at=10))
+    with pytest.raises(ConformanceError, match=setpoint):  # a jump after the hold ended
+        check_robot(_Resyncs(jump_at=12, hold_at=10))
+    joints = r"_Resyncs: servo_jp: joints move much faster than the speed limits: step \[0\.1"
+    with pytest.raises(ConformanceError, match=joints):  # the arm's own stamps say 10 ms
+        check_robot(_Resyncs(jump_at=10, hold_at=10, stamped=False))
+    check_robot(KinematicPSM())  # unaffected
+
+
 def test_sub_checks_run_in_order():
     assert [c.__name__ for c in CHECKS] == [
         "check_state",

@@ -94,7 +94,18 @@ def check_step(c: _Check) -> None:
 
 
 def check_servo_jp(c: _Check) -> None:
-    """servo_jp to a reachable target converges, within the joint speed limits."""
+    """servo_jp to a reachable target converges, within the joint speed limits.
+
+    Each step moves the setpoint by at most the speed limits x dt, except across a
+    *hold*: a remote backend exposing ``holds`` (the CRTK bridges: no fresh
+    ``measured_cp`` for 30 ms) sends nothing while it holds, then restarts its
+    setpoint from the arm's, which moved meanwhile. A step during which it held
+    (``holding`` before it, or ``holds`` grew) is not bounded; the next one is, from
+    the restarted setpoint, so no commanded step exceeds the limit. The measured
+    joints move by at most 1.25 x the speed limits x the time between samples: dt,
+    or for a remote arm (``measured_stamp_s``) the difference of its own stamps,
+    since its replies may lag a period and then catch up.
+    """
     b, dt = c.backend, c.dt
     vmax = b.kinematics.speed_limits
     target = np.array([0.3, -0.2, 0.15, 0.5, 0.3, -0.4])
@@ -103,18 +114,25 @@ def check_servo_jp(c: _Check) -> None:
     # The setpoint obeys the limits exactly; a physical backend's joints may
     # overshoot the setpoint speed transiently while catching up (servo lag).
     prev, prev_sp = b.measured_js(), b.setpoint_js()
+    prev_stamp = getattr(b, "measured_stamp_s", None)
     for _ in range(round(1.0 / dt)):
+        holds = getattr(b, "holds", 0)
+        was_holding = bool(getattr(b, "holding", False))
         b.step(dt)
         cur, sp = b.measured_js(), b.setpoint_js()
+        if not was_holding and getattr(b, "holds", 0) == holds:
+            c.require(
+                np.all(np.abs(sp - prev_sp) <= vmax * dt * (1 + 1e-9) + 1e-12),
+                f"speed limit exceeded by the setpoint: step {(sp - prev_sp).tolist()}",
+            )
+        stamp = getattr(b, "measured_stamp_s", None)
+        elapsed = dt if stamp is None or prev_stamp is None else stamp - prev_stamp
         c.require(
-            np.all(np.abs(sp - prev_sp) <= vmax * dt * (1 + 1e-9) + 1e-12),
-            f"speed limit exceeded by the setpoint: step {(sp - prev_sp).tolist()}",
+            np.all(np.abs(cur - prev) <= vmax * elapsed * 1.25 + 1e-6),
+            f"joints move much faster than the speed limits: step {(cur - prev).tolist()}"
+            f" in {elapsed:.4f} s",
         )
-        c.require(
-            np.all(np.abs(cur - prev) <= vmax * dt * 1.25 + 1e-6),
-            f"joints move much faster than the speed limits: step {(cur - prev).tolist()}",
-        )
-        prev, prev_sp = cur, sp
+        prev, prev_sp, prev_stamp = cur, sp, stamp
     c.settle(0.2)
     c.close_to(b.measured_js(), target, 1e-4, "servo_jp converges")
     c.within_limits("servo_jp")

@@ -47,13 +47,7 @@ def test_round_trip_over_ros2_confined():
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(os.getpid() % 100)
     cmd = ["unshare", "-n", "sh", "-c", f'ip link set lo up && exec "{ROS2_PYTHON}" "{SCRIPT}"']
-    for attempt in (1, 2):
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
-        if res.returncode == 0 or "holding, sending nothing" not in res.stderr or attempt == 2:
-            break
-        # The 30 ms rule fired (an overloaded machine starves rclpy) and a remote arm that
-        # lags a period and catches up breaks check_robot's per-step bound: once more.
-        print("\nROS 2 round trip: the client held (machine load); trying once more")
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=240)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-4000:]
     out = json.loads(res.stdout.strip().splitlines()[-1])
     print(

@@ -98,6 +98,8 @@ class CRTKArm(RobotBackend):
         """Monotonic time of the last fresh ``measured_cp`` [s]."""
         self.last_sent_s = -math.inf
         """Monotonic time of the last servo command sent [s]."""
+        self.measured_stamp_s = -math.inf
+        """The arm's stamp of the ``measured_js`` that :meth:`measured_js` returns [s]."""
         self._cp: tuple[float, FloatArray] | None = None
         self._js: tuple[float, FloatArray] | None = None
         self._sp: tuple[float, FloatArray] | None = None
@@ -182,14 +184,20 @@ class CRTKArm(RobotBackend):
 
     # -- waiting ------------------------------------------------------------------
 
-    def _wait(self, cond: Any, timeout: float) -> bool:
+    def _wait(self, cond: Any, timeout: float, wake: Any = None) -> bool:
+        """Wait until ``cond()`` (re-checked on every accepted message) or ``timeout`` [s].
+
+        ``wake()``: the monotonic time [s] at which ``cond`` may turn true with no
+        message (a silence deadline); it is checked then, not polled.
+        """
         end = time.monotonic() + timeout
         with self._cv:
             while not cond():
-                left = end - time.monotonic()
-                if left <= 0.0:
+                now = time.monotonic()
+                if now >= end:
                     return False
-                self._cv.wait(min(left, 0.002))  # conditions on time (silence) need polling
+                until = end if wake is None else min(end, wake() + 1e-4)
+                self._cv.wait(max(until - now, 1e-4))
             return True
 
     def _connect(self, timeout: float) -> None:
@@ -230,6 +238,7 @@ class CRTKArm(RobotBackend):
     def _snapshot(self) -> None:
         with self._cv:
             assert self._js is not None and self._cp is not None
+            self.measured_stamp_s = self._js[0]
             self._snap_q = self._js[1].copy()
             self._snap_T = self._cp[1].copy()
 
@@ -385,7 +394,11 @@ class CRTKArm(RobotBackend):
             )
             return echoed[0] or time.monotonic() - self.last_sent_s > echo_wait
 
-        self._wait(answered, self.lost_s)
+        self._wait(
+            answered,
+            self.lost_s,
+            lambda: min(self.last_fresh_s + self.silence_s, self.last_sent_s + echo_wait),
+        )
         self._echo_misses = 0 if echoed[0] else min(self._echo_misses + 1, 3)
         if time.monotonic() - self.last_fresh_s > self.silence_s:
             self._hold(time.monotonic())

@@ -14,10 +14,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from cosurg.errors import RobotError
 from cosurg.robot.crtk.client import CRTKArm
+from cosurg.robot.crtk.transport import fill, payload
 from cosurg.robot.psm import PSMKinematics
 
 _DEBIAN = "/usr/lib/python3/dist-packages"
@@ -94,27 +93,11 @@ class Ros1Transport:
         Time = rospy.Time
 
         def publish(stamp: float, *p: Any) -> None:
-            m = cls()
-            m.header.stamp = Time.from_sec(stamp)
-            if kind == "pose":
-                v = p[0].tolist()
-                pos, ori = m.pose.position, m.pose.orientation
-                pos.x, pos.y, pos.z, ori.x, ori.y, ori.z, ori.w = v
-            elif kind == "joints":
-                m.name = list(p[0])
-                m.position = np.asarray(p[1], float).tolist()
-                if len(p) > 2:
-                    m.velocity = np.asarray(p[2], float).tolist()
-            elif kind == "twist":
-                v = p[0].tolist()
-                lin, ang = m.twist.linear, m.twist.angular
-                lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = v
-            elif kind == "state":
-                m.state, m.is_homed, m.is_busy = str(p[0]), bool(p[1]), bool(p[2])
-            else:
-                m.string = str(p[0])
             if not pub.impl or pub.impl.closed:
                 return
+            m = cls()  # new each time: rospy serializes it later, on its own thread
+            m.header.stamp = Time.from_sec(stamp)
+            fill(m, kind, p)
             pub.publish(m)
 
         return publish
@@ -125,21 +108,7 @@ class Ros1Transport:
 
     def subscribe(self, topic: str, kind: str, callback: Callable[..., Any]) -> None:
         def cb(m: Any) -> None:
-            stamp = m.header.stamp.to_sec()
-            if kind == "pose":
-                a, o = m.pose.position, m.pose.orientation
-                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]))
-            elif kind == "joints":
-                callback(
-                    stamp, tuple(m.name), np.array(m.position, float), np.array(m.velocity, float)
-                )
-            elif kind == "twist":
-                a, o = m.twist.linear, m.twist.angular
-                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z]))
-            elif kind == "state":
-                callback(stamp, m.state, m.is_homed, m.is_busy)
-            else:
-                callback(stamp, m.string)
+            callback(m.header.stamp.to_sec(), *payload(m, kind))
 
         sub = self._rospy.Subscriber(topic, self._cls[kind], cb, queue_size=10, tcp_nodelay=True)
         self._topics.append(sub)

@@ -22,10 +22,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from cosurg.errors import RobotError
 from cosurg.robot.crtk.client import CRTKArm
+from cosurg.robot.crtk.transport import fill, payload
 from cosurg.robot.psm import PSMKinematics
 
 _lock = threading.Lock()
@@ -45,14 +44,38 @@ def _import_rclpy() -> Any:
     return rclpy
 
 
+#: Topics whose messages must all arrive, in order (the rest stream: only the latest matters).
+_RELIABLE = ("move_cp", "move_jp", "jaw/move_jp")
+#: Topics published on change and latched (TRANSIENT_LOCAL), as the dVRK does.
+_LATCHED = ("operating_state", "state_command")
+
+
+def _topic_qos(topic: str, latched: bool = False) -> str:
+    """The QoS class of ``topic``: ``latched``, ``reliable`` or ``stream``."""
+    if latched or topic.endswith(_LATCHED):
+        return "latched"
+    return "reliable" if topic.endswith(_RELIABLE) else "stream"
+
+
 class Ros2Transport:
-    """An rclpy node spun by a background executor (one per process, shared)."""
+    """An rclpy node spun by a background executor (one per process, shared).
+
+    QoS: streaming topics (``measured_*``, ``setpoint_*``, ``servo_*``) are subscribed
+    BEST_EFFORT with KEEP_LAST 1 -- a late callback gets the newest sample, never a
+    backlog of stale ones, and no lost sample holds the later ones back (RELIABLE's
+    in-order repair did, for hundreds of ms on a loaded machine). Their publishers
+    stay RELIABLE (KEEP_LAST 1), so default-QoS subscribers (``ros2 topic echo``, a
+    dVRK's tools) still match. ``move_*`` are RELIABLE depth 10; ``operating_state``
+    and ``state_command`` RELIABLE + TRANSIENT_LOCAL (latched). One
+    ``SingleThreadedExecutor`` thread runs every callback (a multi-threaded one costs
+    more GIL hand-offs per message and gains nothing here: callbacks only store data).
+    """
 
     def __init__(self, node_name: str = "cosurg") -> None:
         global _executor
         rclpy = self._rclpy = _import_rclpy()
-        from rclpy.executors import MultiThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         with _lock:
             if not rclpy.ok():
@@ -61,7 +84,7 @@ class Ros2Transport:
                 # Signals stay the process's (serve-crtk stops cleanly on SIGTERM).
                 rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
             if _executor is None:
-                _executor = MultiThreadedExecutor(num_threads=2)
+                _executor = SingleThreadedExecutor()
                 threading.Thread(target=_executor.spin, daemon=True, name="rclpy").start()
         self.node = rclpy.create_node(f"{node_name}_{os.getpid()}_{id(self) % 10_000}")
         _executor.add_node(self.node)
@@ -84,12 +107,20 @@ class Ros2Transport:
             "state": state_cls,
             "string": string_cls,
         }
-        self._qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._latched = QoSProfile(
-            depth=1,
-            reliability=ReliabilityPolicy.RELIABLE,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL,
-        )
+        reliable, keep_last = ReliabilityPolicy.RELIABLE, HistoryPolicy.KEEP_LAST
+        self._qos = {
+            "latched": QoSProfile(
+                depth=1,
+                history=keep_last,
+                reliability=reliable,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            ),
+            "reliable": QoSProfile(depth=10, history=keep_last, reliability=reliable),
+            "stream": QoSProfile(
+                depth=1, history=keep_last, reliability=ReliabilityPolicy.BEST_EFFORT
+            ),
+            "stream_pub": QoSProfile(depth=1, history=keep_last, reliability=reliable),
+        }
         self._pubs: dict[str, Any] = {}
         self._closed = False
 
@@ -98,43 +129,25 @@ class Ros2Transport:
 
     def publisher(self, topic: str, kind: str, latched: bool = False) -> Callable[..., None]:
         cls = self._cls[kind]
-        pub = self.node.create_publisher(cls, topic, self._latched if latched else self._qos)
+        qos = _topic_qos(topic, latched)
+        pub = self.node.create_publisher(
+            cls, topic, self._qos["stream_pub" if qos == "stream" else qos]
+        )
         self._pubs[topic] = pub
-        crtk = self._crtk
-
+        stand_in = kind in ("state", "string") and not self._crtk
         ok = self._rclpy.ok
 
         def publish(stamp: float, *p: Any) -> None:
             if self._closed or not ok():  # after close, or a signal shut rclpy down
                 return
             m = cls()
-            if kind == "state" and not crtk:
-                m.data = f"{p[0]} {int(bool(p[1]))} {int(bool(p[2]))} {stamp!r}"
-                pub.publish(m)
-                return
-            if kind == "string" and not crtk:
-                m.data = str(p[0])
-                pub.publish(m)
-                return
-            sec = int(stamp // 1)
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, int(round((stamp - sec) * 1e9))
-            if kind == "pose":
-                v = p[0].tolist()
-                pos, ori = m.pose.position, m.pose.orientation
-                pos.x, pos.y, pos.z, ori.x, ori.y, ori.z, ori.w = v
-            elif kind == "joints":
-                m.name = list(p[0])
-                m.position = np.asarray(p[1], float).tolist()
-                if len(p) > 2:
-                    m.velocity = np.asarray(p[2], float).tolist()
-            elif kind == "twist":
-                v = p[0].tolist()
-                lin, ang = m.twist.linear, m.twist.angular
-                lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = v
-            elif kind == "state":
-                m.state, m.is_homed, m.is_busy = str(p[0]), bool(p[1]), bool(p[2])
+            if stand_in:
+                m.data = _stand_in(kind, stamp, p)
             else:
-                m.string = str(p[0])
+                sec = int(stamp // 1)
+                m.header.stamp.sec = sec
+                m.header.stamp.nanosec = int(round((stamp - sec) * 1e9))
+                fill(m, kind, p)
             pub.publish(m)
 
         return publish
@@ -144,36 +157,16 @@ class Ros2Transport:
         return 0 if pub is None else int(pub.get_subscription_count())
 
     def subscribe(self, topic: str, kind: str, callback: Callable[..., Any]) -> None:
-        crtk = self._crtk
+        stand_in = kind in ("state", "string") and not self._crtk
 
         def cb(m: Any) -> None:
-            if kind == "state" and not crtk:
-                state, homed, busy, stamp = m.data.split()
-                callback(float(stamp), state, homed == "1", busy == "1")
-                return
-            if kind == "string" and not crtk:
-                callback(self.now(), m.data)
-                return
-            stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-            if kind == "pose":
-                a, o = m.pose.position, m.pose.orientation
-                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]))
-            elif kind == "joints":
-                callback(
-                    stamp, tuple(m.name), np.array(m.position, float), np.array(m.velocity, float)
-                )
-            elif kind == "twist":
-                a, o = m.twist.linear, m.twist.angular
-                callback(stamp, np.array([a.x, a.y, a.z, o.x, o.y, o.z]))
-            elif kind == "state":
-                callback(stamp, m.state, m.is_homed, m.is_busy)
+            if stand_in:
+                callback(*_from_stand_in(kind, m.data, self.now()))
             else:
-                callback(stamp, m.string)
+                stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                callback(stamp, *payload(m, kind))
 
-        latched = topic.endswith("operating_state") or topic.endswith("state_command")
-        self.node.create_subscription(
-            self._cls[kind], topic, cb, self._latched if latched else self._qos
-        )
+        self.node.create_subscription(self._cls[kind], topic, cb, self._qos[_topic_qos(topic)])
 
     def close(self) -> None:
         if not self._closed:
@@ -181,6 +174,21 @@ class Ros2Transport:
             if _executor is not None:
                 _executor.remove_node(self.node)
             self.node.destroy_node()
+
+
+def _stand_in(kind: str, stamp: float, p: tuple[Any, ...]) -> str:
+    """The ``std_msgs/String`` text standing in for OperatingState / StringStamped."""
+    if kind == "state":
+        return f"{p[0]} {int(bool(p[1]))} {int(bool(p[2]))} {stamp!r}"
+    return str(p[0])
+
+
+def _from_stand_in(kind: str, data: str, now: float) -> tuple[Any, ...]:
+    """(stamp, *payload) from a stand-in's text (a command string has no stamp: ``now``)."""
+    if kind == "state":
+        state, homed, busy, stamp = data.split()
+        return float(stamp), state, homed == "1", busy == "1"
+    return now, data
 
 
 class CrtkRos2PSM(CRTKArm):

@@ -246,7 +246,12 @@ class CRTKServer:
         self._pub["operating_state"](self.t.now(), self.state, self.homed, self.busy)
 
     def tick(self) -> None:
-        """Apply the queued commands, step the simulation one period, publish."""
+        """Apply the queued commands, step the simulation one period, publish.
+
+        Everything published is stamped with the tick's start: the state at that
+        time, after the commands received until then.
+        """
+        stamp = self.t.now()
         while self._queue:
             topic, payload = self._queue.popleft()
             try:
@@ -267,12 +272,11 @@ class CRTKServer:
                     self._homing = False
                     self.homed = True
                 self._set_busy(False)
-        self.publish()
+        self.publish(stamp)
 
-    def publish(self) -> None:
-        """Publish the measured and setpoint topics once, all with the same stamp."""
+    def publish(self, stamp: float) -> None:
+        """Publish the measured and setpoint topics once, all stamped ``stamp`` [s]."""
         robot = self.robot
-        stamp = self.t.now()
         q = robot.measured_js()
         qdot = (q - self._q_prev) / self.period_s
         self._q_prev = q
@@ -304,13 +308,14 @@ class CRTKServer:
             self.state,
         )
         while not self._stop.is_set() and time.monotonic() < t_end:
+            start = time.monotonic()
             self.tick()
-            nxt += period
+            # Ticks start >= one period apart (a late one is not caught up by a burst),
+            # so between two stamps the arm moves at most what the speed limits allow.
+            nxt = max(nxt + period, start + period)
             delay = nxt - time.monotonic()
             if delay > 0.0:
                 self._stop.wait(delay)
-            elif delay < -period:  # fell behind: do not try to catch up in a burst
-                nxt = time.monotonic()
 
     def stop(self) -> None:
         """Make :meth:`run` return."""

@@ -14,7 +14,9 @@ state      crtk_msgs/OperatingState             state, is_homed, is_busy
 string     crtk_msgs/StringStamped              the string
 =========  ===================================  ======================================
 
-Callbacks run on the transport's own threads.
+Callbacks run on the transport's own threads. :func:`fill` and :func:`payload` are the
+one mapping between payloads and messages (both ROS versions' messages have the same
+fields); each transport adds only the header stamp, whose type differs.
 """
 
 from __future__ import annotations
@@ -22,7 +24,43 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
 KINDS = ("pose", "joints", "twist", "state", "string")
+
+
+def fill(m: Any, kind: str, p: tuple[Any, ...]) -> None:
+    """Fill message ``m`` of ``kind`` from payload ``p`` (all but the header stamp)."""
+    if kind == "pose":
+        pos, ori = m.pose.position, m.pose.orientation
+        pos.x, pos.y, pos.z, ori.x, ori.y, ori.z, ori.w = p[0].tolist()
+    elif kind == "joints":
+        m.name = list(p[0])
+        m.position = np.asarray(p[1], float).tolist()
+        if len(p) > 2:
+            m.velocity = np.asarray(p[2], float).tolist()
+    elif kind == "twist":
+        lin, ang = m.twist.linear, m.twist.angular
+        lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = p[0].tolist()
+    elif kind == "state":
+        m.state, m.is_homed, m.is_busy = str(p[0]), bool(p[1]), bool(p[2])
+    else:
+        m.string = str(p[0])
+
+
+def payload(m: Any, kind: str) -> tuple[Any, ...]:
+    """The payload of message ``m`` of ``kind`` (the inverse of :func:`fill`)."""
+    if kind == "pose":
+        a, o = m.pose.position, m.pose.orientation
+        return (np.array([a.x, a.y, a.z, o.x, o.y, o.z, o.w]),)
+    if kind == "joints":
+        return tuple(m.name), np.array(m.position, float), np.array(m.velocity, float)
+    if kind == "twist":
+        a, o = m.twist.linear, m.twist.angular
+        return (np.array([a.x, a.y, a.z, o.x, o.y, o.z]),)
+    if kind == "state":
+        return m.state, m.is_homed, m.is_busy
+    return (m.string,)
 
 
 class Transport(Protocol):

@@ -17,7 +17,6 @@ from typing import Any
 from cosurg.errors import RobotError
 from cosurg.robot.crtk.client import CRTKArm
 from cosurg.robot.crtk.transport import fill, payload
-from cosurg.robot.psm import PSMKinematics
 
 _DEBIAN = "/usr/lib/python3/dist-packages"
 _init_lock = threading.Lock()
@@ -124,17 +123,11 @@ class CrtkRos1PSM(CRTKArm):
     """A CRTK arm (a dVRK PSM, or ``cosurg serve-crtk --ros 1``) over ROS 1.
 
     Args:
-        namespace: the arm's namespace (``PSM1``, ``PSM2``, ...).
-        kinematics, q0, **options: see :class:`~cosurg.robot.crtk.client.CRTKArm`.
+        namespace, **options: see :class:`~cosurg.robot.crtk.client.CRTKArm`
+            (``kinematics=``, ``q0=``, ``enable=``, timeouts).
     """
 
     name = "crtk-ros1"
 
-    def __init__(
-        self,
-        namespace: str = "PSM1",
-        kinematics: PSMKinematics | None = None,
-        q0: Any = None,
-        **options: Any,
-    ) -> None:
-        super().__init__(Ros1Transport("cosurg_client"), namespace, kinematics, q0, **options)
+    def __init__(self, namespace: str = "PSM1", **options: Any) -> None:
+        super().__init__(Ros1Transport("cosurg_client"), namespace, **options)

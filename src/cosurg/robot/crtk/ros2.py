@@ -25,7 +25,6 @@ from typing import Any
 from cosurg.errors import RobotError
 from cosurg.robot.crtk.client import CRTKArm
 from cosurg.robot.crtk.transport import fill, payload
-from cosurg.robot.psm import PSMKinematics
 
 _lock = threading.Lock()
 _executor: Any = None
@@ -195,17 +194,11 @@ class CrtkRos2PSM(CRTKArm):
     """A CRTK arm (a dVRK PSM on ROS 2, or ``cosurg serve-crtk --ros 2``) over ROS 2.
 
     Args:
-        namespace: the arm's namespace (``PSM1``, ...).
-        kinematics, q0, **options: see :class:`~cosurg.robot.crtk.client.CRTKArm`.
+        namespace, **options: see :class:`~cosurg.robot.crtk.client.CRTKArm`
+            (``kinematics=``, ``q0=``, ``enable=``, timeouts).
     """
 
     name = "crtk-ros2"
 
-    def __init__(
-        self,
-        namespace: str = "PSM1",
-        kinematics: PSMKinematics | None = None,
-        q0: Any = None,
-        **options: Any,
-    ) -> None:
-        super().__init__(Ros2Transport("cosurg_client"), namespace, kinematics, q0, **options)
+    def __init__(self, namespace: str = "PSM1", **options: Any) -> None:
+        super().__init__(Ros2Transport("cosurg_client"), namespace, **options)

@@ -248,8 +248,9 @@ class CRTKServer:
     def tick(self) -> None:
         """Apply the queued commands, step the simulation one period, publish.
 
-        Everything published is stamped with the tick's start: the state at that
-        time, after the commands received until then.
+        The measured and setpoint topics are stamped with the tick's start (when its
+        commands were taken), and published before an ``operating_state`` change, so
+        a client woken by "not busy" reads the final pose.
         """
         stamp = self.t.now()
         while self._queue:
@@ -266,13 +267,13 @@ class CRTKServer:
             robot.servo_jp(start + s * (end - start))
             self._jmove = None if s >= 1.0 else (start, end, duration, elapsed)
         robot.step(dt)
+        self.publish(stamp)
         if self.busy and self._jmove is None and not robot.is_moving:
             if float(np.max(np.abs(robot.measured_js() - robot.goal_js()))) < 1e-6:
                 if self._homing:
                     self._homing = False
                     self.homed = True
                 self._set_busy(False)
-        self.publish(stamp)
 
     def publish(self, stamp: float) -> None:
         """Publish the measured and setpoint topics once, all stamped ``stamp`` [s]."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import socket
 
 import pytest
 
@@ -106,7 +107,11 @@ def test_ray_conforms_and_gives_the_local_results(tasks: list[StudyTask]) -> Non
     _ray_or_skip()
     with LocalExecutor(1) as local:
         want = dict(local.imap(run_summary_study, tasks))
+    outside = [n for _, n in socket.if_nameindex()]
     with RayExecutor(workers=2) as ray_ex:
+        # the local cluster runs in a network namespace that has only a loopback interface
+        assert [n for _, n in socket.if_nameindex()] == ["lo"]
         check_executor(ray_ex)
         got = dict(ray_ex.imap(run_summary_study, tasks))
+    assert [n for _, n in socket.if_nameindex()] == outside  # back where it was
     assert [_result(got[i]) for i in range(3)] == [_result(want[i]) for i in range(3)]

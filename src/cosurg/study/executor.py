@@ -11,15 +11,26 @@ check every registered executor passes.
   for ``workers = 1``.
 * ``ray``: a Ray cluster (the ``cosurg[ray]`` extra): ``ray.init(address=ADDR)``
   for ``host:port`` or ``auto``, or, without an address, a local one of ``workers``
-  CPUs bound to 127.0.0.1 with no dashboard and no usage statistics. An address
-  that does not answer is a :class:`~cosurg.errors.ConfigError` before any work.
+  CPUs with no dashboard and no usage statistics. An address that does not answer
+  is a :class:`~cosurg.errors.ConfigError` before any work.
+
+A local Ray cluster listens on 127.0.0.1 only. Ray (2.61) binds its gRPC servers to
+every interface and turns a ``node_ip_address`` of 127.0.0.1 into the machine's
+address, so options cannot do it: the calling thread moves into a network namespace
+of its own that has only a loopback interface (``unshare(CLONE_NEWNET)``, which needs
+root, i.e. CAP_SYS_ADMIN), Ray's processes start there, and the thread returns to its
+namespace when the executor closes. Without that right, start a cluster yourself and
+pass its address.
 """
 
 from __future__ import annotations
 
+import ctypes
+import fcntl
 import multiprocessing
 import os
 import socket
+import struct
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol, Self
@@ -124,6 +135,40 @@ def _check_address(address: str) -> None:
         raise ConfigError(f"--ray-address: {address}: no Ray cluster answers there ({e})") from None
 
 
+_CLONE_NEWNET = 0x40000000
+_SIOCSIFFLAGS = 0x8914
+_IFF_UP_LOOPBACK_RUNNING = 0x1 | 0x8 | 0x40
+
+
+class _LoopbackNamespace:
+    """This thread (and the processes it starts) in a new network namespace with only
+    ``lo`` up; :meth:`leave` returns it to the namespace it came from."""
+
+    def __init__(self) -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        saved = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
+        if libc.unshare(_CLONE_NEWNET) != 0:
+            err = ctypes.get_errno()
+            os.close(saved)
+            raise ConfigError(
+                "executor ray: a local Ray cluster is confined to a network namespace of its "
+                f"own so that it listens on 127.0.0.1 only; that needs root ({os.strerror(err)}). "
+                "Start a cluster yourself and pass --ray-address HOST:PORT"
+            )
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            ifr = struct.pack("16sH14x", b"lo", _IFF_UP_LOOPBACK_RUNNING)
+            fcntl.ioctl(s.fileno(), _SIOCSIFFLAGS, ifr)
+        self._libc, self._saved = libc, saved
+
+    def leave(self) -> None:
+        if self._saved < 0:
+            return
+        if self._libc.setns(self._saved, _CLONE_NEWNET) != 0:
+            raise OSError(ctypes.get_errno(), "setns: cannot return to the network namespace")
+        os.close(self._saved)
+        self._saved = -1
+
+
 class RayExecutor:
     """A Ray cluster: ``address`` ``host:port`` or ``auto``, or None for a local one.
 
@@ -147,30 +192,41 @@ class RayExecutor:
         self.workers = workers
         self.address = address
         self._started = False
+        self._netns: _LoopbackNamespace | None = None
 
     def __enter__(self) -> Self:
         import ray
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no traffic off this machine
+        # a loaded machine starts Ray's agents slowly (default 30 s)
+        os.environ.setdefault("RAY_agent_register_timeout_ms", "120000")
         if ray.is_initialized():
             return self
         try:
             if self.address is None:
+                self._netns = _LoopbackNamespace()
                 ray.init(
                     num_cpus=self.workers,
                     include_dashboard=False,
-                    dashboard_host="127.0.0.1",
-                    _node_ip_address="127.0.0.1",
                     log_to_driver=False,
                     configure_logging=False,
                 )
             else:
                 ray.init(address=self.address, log_to_driver=False, configure_logging=False)
         except (ConnectionError, RuntimeError) as e:
+            self._leave()
             where = self.address or "a local cluster"
             raise ConfigError(f"--ray-address: {where}: cannot connect ({e})") from None
+        except BaseException:
+            self._leave()
+            raise
         self._started = True
         return self
+
+    def _leave(self) -> None:
+        if self._netns is not None:
+            self._netns.leave()
+            self._netns = None
 
     def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
         if self._started:
@@ -178,6 +234,7 @@ class RayExecutor:
 
             ray.shutdown()
             self._started = False
+        self._leave()
 
     def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         import ray

@@ -6,10 +6,18 @@ builds ``.venv/ros2`` (or ``pip install 'cosurg[ros2]'`` in a venv without ROS 1
 
 Interfaces: ``geometry_msgs``/``sensor_msgs`` as on ROS 1. ``operating_state``
 and ``state_command`` use ``crtk_msgs/msg/OperatingState`` and ``StringStamped``
-when a ROS 2 build of ``crtk_msgs`` is importable (a dVRK ROS 2 workspace);
-otherwise their std_msgs stand-ins (this environment has no rosidl build):
-``std_msgs/String`` holding ``"<STATE> <is_homed 0|1> <is_busy 0|1> <stamp s>"``
-and the command string. The stand-ins talk to ``cosurg serve-crtk --ros 2`` only.
+when a ROS 2 build of ``crtk_msgs`` is importable (a dVRK ROS 2 workspace). No
+PyPI wheel provides one (checked: ``ros-crtk-msgs``, ``crtk-msgs``: none; PyPI's
+``crtk`` is unrelated), and this environment has no rosidl build, so otherwise
+both travel as ``std_msgs/msg/String`` stand-ins, which only cosurg's transport
+reads (a stock ROS 2 CRTK client does not match the type):
+
+* ``<ns>/operating_state``: ``data = "<state> <is_homed> <is_busy> <stamp>"``, e.g.
+  ``"ENABLED 1 0 1765879200.125"``: the state word, ``1``/``0``, ``1``/``0``, and
+  the stamp in seconds (Python ``repr`` of the float);
+* ``<ns>/state_command``: ``data`` = the command word (``enable``, ``disable``,
+  ``home``, ``unhome``, ``pause``, ``resume``); no stamp, the receiver's clock
+  stamps it on arrival.
 
 DDS discovery multicasts: confine ROS 2 processes (a network namespace with only
 loopback, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, set here by default).
@@ -43,8 +51,9 @@ def _import_rclpy() -> Any:
     return rclpy
 
 
-#: Topics whose messages must all arrive, in order (the rest stream: only the latest matters).
-_RELIABLE = ("move_cp", "move_jp", "jaw/move_jp")
+#: Topics whose messages must all arrive, in order (the rest stream: only the latest matters;
+#: cosurg sends the jaw only when it changes).
+_RELIABLE = ("move_cp", "move_jp", "jaw/servo_jp", "jaw/move_jp")
 #: Topics published on change and latched (TRANSIENT_LOCAL), as the dVRK does.
 _LATCHED = ("operating_state", "state_command")
 
@@ -59,15 +68,16 @@ def _topic_qos(topic: str, latched: bool = False) -> str:
 class Ros2Transport:
     """An rclpy node spun by a background executor (one per process, shared).
 
-    QoS: streaming topics (``measured_*``, ``setpoint_*``, ``servo_*``) are subscribed
-    BEST_EFFORT with KEEP_LAST 1 -- a late callback gets the newest sample, never a
-    backlog of stale ones, and no lost sample holds the later ones back (RELIABLE's
-    in-order repair did, for hundreds of ms on a loaded machine). Their publishers
-    stay RELIABLE (KEEP_LAST 1), so default-QoS subscribers (``ros2 topic echo``, a
-    dVRK's tools) still match. ``move_*`` are RELIABLE depth 10; ``operating_state``
-    and ``state_command`` RELIABLE + TRANSIENT_LOCAL (latched). One
-    ``SingleThreadedExecutor`` thread runs every callback (a multi-threaded one costs
-    more GIL hand-offs per message and gains nothing here: callbacks only store data).
+    QoS: the streaming topics (``measured_*``, ``setpoint_*``, ``servo_cp``,
+    ``servo_jp``) are subscribed BEST_EFFORT, KEEP_LAST 1: a late callback gets the
+    newest sample, never a backlog of stale ones, and no lost sample holds later ones
+    back. Their publishers stay RELIABLE (KEEP_LAST 1), so default-QoS subscribers
+    (``ros2 topic echo``, a dVRK's tools) still match. ``move_*`` and ``jaw/servo_jp``
+    (sent on change) are RELIABLE, depth 10; ``operating_state`` and ``state_command``
+    RELIABLE, TRANSIENT_LOCAL (latched). One ``SingleThreadedExecutor`` thread runs
+    every callback (callbacks only store data; a multi-threaded executor adds thread
+    hand-offs per message). With RELIABLE depth 10 and a MultiThreadedExecutor, a
+    loaded 2-core machine showed ``measured_cp`` gaps of 0.3-1 s (measured).
     """
 
     def __init__(self, node_name: str = "cosurg") -> None:

@@ -166,10 +166,12 @@ def test_questionnaire_submitted_by_clicking_lands_in_the_db(pages, out_dir):
     vport = _free_port(socket.SOCK_STREAM)
     proc, url = start_live([
         "--participant", "P03", "--out", str(out_dir), "--device", "simulated",
-        "--protocol", "single", "--mode", "auto", "--autostart", "--port", str(vport),
+        "--protocol", "single", "--mode", "auto", "--port", str(vport),
     ])  # fmt: skip
     try:
         page = pages(url)
+        page.get_by_text("Follow the white path").wait_for(timeout=120_000)
+        page.get_by_role("button", name="Start").click(force=True)
         page.get_by_text("Trial 1 of 1 is running").wait_for(timeout=120_000)
         time.sleep(1.0)
         shot = _shot(page)  # mid-trial: the README's picture

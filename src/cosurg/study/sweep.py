@@ -760,23 +760,20 @@ def _axis_plot(
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
     x = np.arange(len(axis.points))
     labels = [", ".join(_fmt(v) for v in c) for c in axis.values]
-    for name in names:
+    for c, name in enumerate(names):
         rs = [agg[p, name] for p in axis.points]
         f = np.asarray([r["fraction"] for r in rs])
         err = np.asarray(
             [[r["fraction"] - r["fraction_lo"], r["fraction_hi"] - r["fraction"]] for r in rs]
         ).T
-        a1.errorbar(
-            x, f, yerr=np.clip(np.nan_to_num(err), 0, None), marker="o", capsize=3, label=name
-        )
+        style = {"marker": "o", "capsize": 3, "label": name, "color": f"C{c % 10}"}
+        a1.errorbar(x, f, yerr=np.clip(np.nan_to_num(err), 0, None), **style)
         e = np.asarray([r["effect"] for r in rs], np.float64)
         if np.isfinite(e).any():
             eerr = np.asarray(
                 [[r["effect"] - r["effect_lo"], r["effect_hi"] - r["effect"]] for r in rs]
             ).T
-            a2.errorbar(
-                x, e, yerr=np.clip(np.nan_to_num(eerr), 0, None), marker="o", capsize=3, label=name
-            )
+            a2.errorbar(x, e, yerr=np.clip(np.nan_to_num(eerr), 0, None), **style)
     for ax, yl in (
         (a1, "fraction of studies reproducing (Wilson 95 % CI)"),
         (a2, "effect size (95 % CI)"),
@@ -788,6 +785,8 @@ def _axis_plot(
     a1.set_ylim(-0.05, 1.05)
     a2.axhline(0, color="k", lw=0.5)
     a1.legend(fontsize=7, loc="best")
+    if a2.lines:
+        a2.legend(fontsize=7, loc="best")
     return png(fig)
 
 

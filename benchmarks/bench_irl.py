@@ -3,12 +3,15 @@
     python benchmarks/bench_irl.py [--episodes-linear 5000] [--skip bundled,resolution,shapes]
 
 Section "resolution" (issue 10): exact deep IRL on bundled:1 at 22, 44, 64 and 96
-cells per axis, old formulation (``IRLConfig.paper()``, cell-centre path) against
-the new defaults: wall time, updates, demo match and reproduction error (mean/max
-distance from the smoothed planned path to the demonstration). Above
-``--full-up-to`` cells per axis only ``--probe`` updates run and the whole run is
-extrapolated to ``iterations`` updates (marked ``~``; an upper bound for the new
-method, which stops early). Target: new, 22^3 (the default): <= 2 s.
+cells per axis: "old" (``IRLConfig.paper()`` with the NumPy solver, cell-centre
+path), "new/np" (the new formulation with the NumPy solver) and "new" (the
+defaults: compiled Gauss-Seidel solver, path fitted to the demonstration): wall
+and CPU time, updates, demo match and reproduction error (mean/max distance from
+the smoothed planned path to the demonstration), with the load average. Above
+``--full-up-to`` (NumPy) or ``--full-up-to-compiled`` cells per axis only
+``--probe`` updates run and the whole run is extrapolated to ``iterations``
+updates (marked ``~``; an upper bound for the new method, which stops early).
+Target: new, 22^3 (the default): <= 2 s.
 
 Section "shapes": the smallest length/distance ratio of a generated shape
 (benchmarks/bench_lfd_shapes.py) at which each algorithm fails, before and after.
@@ -53,26 +56,44 @@ def first_good(h: IRLHistory) -> tuple[int, float]:
     return (int(h.episode[ok[0]]), float(h.elapsed_s[ok[0]])) if ok.size else (-1, float("nan"))
 
 
-def resolution(full_up_to: int, probe: int) -> None:
+RESOLUTION_METHODS = {
+    # the paper's formulation and the NumPy solver (issue 10's "today")
+    "old": (IRLConfig.paper(solver="numpy"), False),
+    # the new formulation with the NumPy solver: what the compiled solver replaces
+    "new/np": (IRLConfig(solver="numpy"), True),
+    # the defaults: new formulation, compiled Gauss-Seidel solver
+    "new": (IRLConfig(), True),
+}
+
+
+def load() -> str:
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
+
+
+def resolution(full_up_to: int, full_up_to_compiled: int, probe: int) -> None:
     demo = load_bundled(1)
-    print("exact deep IRL on bundled:1 against resolution (~: extrapolated from probe updates)")
+    print(f"exact deep IRL on bundled:1 against resolution (load {load()}; ~: extrapolated")
+    print(f"from {probe} updates; cpu = process time, less sensitive to the load than wall)")
     print(
-        f"{'cells':>6} {'method':>6} {'memory':>8} {'updates':>7} {'per upd':>9} {'whole':>9} "
-        f"{'match':>6} {'repro mean/max mm':>18}"
+        f"{'cells':>6} {'method':>6} {'memory':>8} {'updates':>7} {'per upd':>9} {'wall':>9} "
+        f"{'cpu':>8} {'match':>6} {'repro mean/max mm':>18}"
     )
     for n in (22, 44, 64, 96):
         grid = Grid(shape=(n, n, n))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         mdp = GridMDP(grid)
-        build_s = time.perf_counter() - t0
-        for method, (cfg, fit) in METHODS.items():
-            full = n <= full_up_to
+        build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
+        for method, (cfg, fit) in RESOLUTION_METHODS.items():
+            full = n <= (full_up_to_compiled if cfg.solver == "compiled" else full_up_to)
             run_cfg = cfg if full else replace(cfg, iterations=probe, patience=0)
+            c0 = time.process_time()
             done = learn(demo.positions, "deep", run_cfg, mdp=mdp)
+            cpu = time.process_time() - c0
             res = done.result
             per = res.wall_s / len(res.history)
             if full:
-                whole = f"{res.wall_s + build_s:8.2f}s"
+                whole = f"{res.wall_s + build_s:8.2f}s {cpu + build_cpu:7.2f}s"
                 plan = plan_path(done.policy, demo.start, demo.target, fit_demonstrations=fit)
                 m, x = reproduction_error(plan.smooth_mm, demo.positions)
                 quality = f"{done.summary.demo_match:>6.2f} {m:>8.3f} / {x:5.3f}"
@@ -80,7 +101,8 @@ def resolution(full_up_to: int, probe: int) -> None:
             else:
                 # Old: a fixed 40 updates. New: at most `iterations` (early stop).
                 est = cfg.iterations
-                whole = f"~{per * est + build_s:7.1f}s"
+                k = est / len(res.history)
+                whole = f"~{per * est + build_s:7.1f}s ~{cpu * k + build_cpu:6.1f}s"
                 quality = f"{'-':>6} {'-':>18}"
                 updates = f"~{est:>6}"
             print(
@@ -88,7 +110,7 @@ def resolution(full_up_to: int, probe: int) -> None:
                 f"{1e3 * per:>7.0f}ms {whole} {quality}",
                 flush=True,
             )
-    print()
+    print(f"(load at the end: {load()})\n")
 
 
 def shapes() -> None:
@@ -118,12 +140,15 @@ def main() -> None:
     ap.add_argument("--episodes-linear", type=int, default=5000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--skip", default="", help="comma-separated sections to skip")
-    ap.add_argument("--full-up-to", type=int, default=44, help="largest fully run resolution")
+    ap.add_argument(
+        "--full-up-to", type=int, default=22, help="largest fully run resolution (NumPy solver)"
+    )
+    ap.add_argument("--full-up-to-compiled", type=int, default=64, help="the same, compiled solver")
     ap.add_argument("--probe", type=int, default=3, help="updates timed above --full-up-to")
     args = ap.parse_args()
     skip = set(args.skip.split(",")) - {""}
     if "resolution" not in skip:
-        resolution(args.full_up_to, args.probe)
+        resolution(args.full_up_to, args.full_up_to_compiled, args.probe)
     if "shapes" not in skip:
         shapes()
     if "bundled" in skip:

@@ -5,7 +5,8 @@
 For every generated demonstration (:mod:`cosurg.demos.shapes`, length/distance
 ratios 1.3-7.6) and both algorithms, prints the demo match, whether the greedy
 path reaches the target, the reproduction error (mean/max distance from the
-smoothed planned path to the demonstration) and the wall time, for the old
+smoothed planned path to the demonstration), the wall time (learning and
+planning), and the wall and CPU time of the IRL run alone, for the old
 formulation (``IRLConfig.paper()``, cell-centre path) and the new defaults
 (reward scale from the demonstration, path fitted to it). Targets: match >= 0.95,
 reached, mean <= 0.3 mm, max <= 0.8 mm, up to ratio 6. Ends with the smallest
@@ -37,6 +38,8 @@ class Row:
     mean_mm: float
     max_mm: float
     wall_s: float
+    irl_s: float = 0.0  # wall time of the IRL run alone [s]
+    irl_cpu_s: float = 0.0  # its CPU time [s]
 
     @property
     def route_ok(self) -> bool:
@@ -51,8 +54,9 @@ class Row:
 
 def run(demo: Demonstration, algo: str, method: str) -> Row:
     cfg, fit = METHODS[method]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     done = learn(demo.positions, algo, cfg)
+    cpu = time.process_time() - c0
     plan = plan_path(done.policy, demo.start, demo.target, fit_demonstrations=fit)
     mean, mx = (
         reproduction_error(plan.smooth_mm, demo.positions)
@@ -61,7 +65,10 @@ def run(demo: Demonstration, algo: str, method: str) -> Row:
     )
     s = done.summary
     wall = time.perf_counter() - t0
-    return Row(demo.name, ratio(demo), algo, method, s.demo_match, s.reached_target, mean, mx, wall)
+    return Row(
+        demo.name, ratio(demo), algo, method, s.demo_match, s.reached_target, mean, mx, wall,
+        done.result.wall_s, cpu,
+    )  # fmt: skip
 
 
 def all_demos(families: tuple[str, ...] = FAMILIES) -> list[Demonstration]:
@@ -87,7 +94,7 @@ def print_row(r: Row) -> None:
     print(
         f"{r.name:<24} {r.ratio:>5.2f} {r.algo:>6} {r.method:>4} {r.match:>6.2f} "
         f"{r.reached!s:>7} {r.mean_mm:>7.3f} {r.max_mm:>7.3f} {r.wall_s:>7.2f}s "
-        f"{'ok' if r.ok else 'FAIL'}",
+        f"{r.irl_s:>6.2f}s {r.irl_cpu_s:>6.2f}s {'ok' if r.ok else 'FAIL'}",
         flush=True,
     )
 
@@ -99,9 +106,11 @@ def main() -> None:
     args = ap.parse_args()
     families = tuple(args.family or FAMILIES)
     algos = tuple(args.algo or ("deep", "linear"))
+    with open("/proc/loadavg") as f:
+        print("load average:", " ".join(f.read().split()[:3]))
     print(
         f"{'shape':<24} {'ratio':>5} {'algo':>6} {'meth':>4} {'match':>6} {'reached':>7} "
-        f"{'mean mm':>7} {'max mm':>7} {'wall':>8}"
+        f"{'mean mm':>7} {'max mm':>7} {'wall':>8} {'irl':>7} {'irl cpu':>7}"
     )
     rows = []
     for demo in all_demos(families):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cosurg.demos import load_bundled
-from cosurg.demos.shapes import FAMILIES, family, helix, ratio, spiral, uturn
+from cosurg.demos.shapes import FAMILIES, approach, family, helix, ratio, spiral, uturn
 from cosurg.errors import ConfigError, DataError
 from cosurg.lfd import (
     GridMDP,
@@ -47,27 +47,12 @@ def test_detours_are_reproduced_under_the_defaults(shape, algo):
     _check_route(d.positions, algo)
 
 
-# The known limit of the formulation (see cosurg.lfd.irl, failure mode 2): the inner
-# turns are 3.4 cells apart across a 60-cell loop, beta resolves to ~94, and deep IRL
-# does not learn that in the default updates. Strict: if it starts passing, say so.
-KNOWN_LIMITS = {("spiral 1.5 turns", "deep")}
 SHAPES = [d for f in FAMILIES for d in family(f).values() if ratio(d) <= 6.0]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("name", "algo"),
-    [
-        pytest.param(
-            d.name,
-            algo,
-            marks=[pytest.mark.xfail(strict=True, reason="known limit, see cosurg.lfd.irl")]
-            if (d.name, algo) in KNOWN_LIMITS
-            else [],
-        )
-        for d in SHAPES
-        for algo in ("deep", "linear")
-    ],
+    ("name", "algo"), [(d.name, a) for d in SHAPES for a in ("deep", "linear")]
 )
 def test_every_generated_shape_up_to_ratio_6(name, algo):
     d = next(d for d in SHAPES if d.name == name)
@@ -142,10 +127,35 @@ def test_memory_estimate_is_checked_before_allocating():
         GridMDP(Grid(shape=(100000, 100000, 100000)))
 
 
-def test_spiral_with_a_tight_inner_turn_is_a_known_limit():
-    # Its inner turns are 3.4 cells apart across a 60-cell loop: beta ~ 90 (see lfd.irl).
-    st = discretise(GridMDP(), spiral(1.5).positions)
+def test_deep_learns_the_spiral_whose_shortcut_shares_its_ends():
+    # Its inner turns are 3.4 cells apart across a 60-cell loop: beta ~ 94, and the
+    # first soft-optimal paths are ~4x shorter than the demonstration. Scaling E[mu]
+    # to the demonstration's length (the former fix) made the shared start, end and
+    # followed cells look over-visited: match 0.2-0.56 after 80 updates. Projecting
+    # the length out of the gradient matches it (see cosurg.lfd.irl).
+    d = spiral(1.5)
+    st = discretise(GridMDP(), d.positions)
     assert resolve_reward_scale(GridMDP(), [st], IRLConfig()) > 60
+    s = learn(d.positions, "deep").summary
+    assert s.reached_target and s.demo_match >= 0.95
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_deep_joint_learning_from_different_starts_is_seeded(seed):
+    # A helix and the same task approached from 15 mm away: one reward, each greedy
+    # path from its own start follows its own demonstration. Seed 0 stopped early at
+    # match 1.0 and returned the reward after one more update, which cut the first
+    # demonstration (0.24): an early stop returns the reward it checked.
+    h = helix(1.0)
+    demos = [h.positions, approach(h, h.start + [15.0, 0.0, 0.0], 20.0).positions]
+    a = learn_joint(demos, "deep", seed=seed)
+    for s in a.per_demo:
+        assert s.reached_target and s.demo_match >= 0.95
+    h_ = a.result.history
+    assert h_.reached[-1] and h_.demo_match[-1] == a.summary.demo_match
+    if seed == 0:
+        b = learn_joint(demos, "deep", seed=seed)
+        np.testing.assert_array_equal(a.result.q, b.result.q)
 
 
 @pytest.mark.parametrize("n", [2, 3])

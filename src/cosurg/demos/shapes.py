@@ -15,7 +15,7 @@ them apart (see :mod:`cosurg.lfd.irl` for why that matters).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cosurg.demos.demonstration import Demonstration
 
@@ -136,6 +136,20 @@ def min_gap_mm(p: FloatArray, along_mm: float = 30.0) -> float:
     d = np.linalg.norm(q[:, None] - q[None], axis=-1)
     far = np.abs(s[:, None] - s[None]) > along_mm
     return float(d[far].min()) if far.any() else float("inf")
+
+
+def approach(demo: Demonstration, start_mm: ArrayLike, join_mm: float) -> Demonstration:
+    """Another demonstration of the same task from another start: a straight line from
+    ``start_mm`` to the point ``join_mm`` along ``demo``, then ``demo`` to its end.
+
+    For several demonstrations with different starts (``cosurg learn --joint``).
+    """
+    p = demo.positions
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    k = int(np.searchsorted(s, join_mm))
+    start = np.asarray(start_mm, dtype=np.float64)
+    line = np.linspace(start, p[k], 200)
+    return _demo(np.vstack([line, p[k + 1 :]]), f"{demo.name} from {np.round(start, 1).tolist()}")
 
 
 def family(name: str) -> dict[str, Demonstration]:

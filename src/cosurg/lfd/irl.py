@@ -29,32 +29,45 @@ default) takes ``beta = max(5, 2 kappa max_ij(...))`` from the demonstration
 agent also gains the entropy of the wide shortcut; 1.5 passed all). Straight-ish
 demonstrations (the bundled ones) keep beta = 5.
 
-Deep IRL on detours: the length of E[mu]. On a detour the demonstration is
+Deep IRL on detours: the path-length direction. On a detour the demonstration is
 longer than the soft-optimal paths, so ``sum(mu_D - E[mu]) > 0``: that component
 of the gradient moves every reward up together, and the net's tanh saturates at
 g = +1 everywhere within ~10 updates, after which nothing is learnt (measured on
-a U-turn: every reward 1.0, match 0.09, for any beta). The sum is the path-length
-feature, which the step cost already fixes, so the exact deep run scales E[mu] to
-the demonstration's length before the gradient (``match_length``; the sampled
-estimator compares distributions for the same reason). The linear baseline keeps
+a U-turn: every reward 1.0, match 0.09, for any beta). The constant reward is the
+path-length feature, which the fixed step cost already sets, so the exact deep
+run projects it out: ``dL/dr - mean(dL/dr)`` (``project_length``), an orthogonal
+projection in reward space that leaves a cell visited once by both the
+demonstration and E[mu] with no gradient. The earlier fix scaled E[mu] up to the
+demonstration's length instead (an oblique projection along E[mu]); that makes
+every cell the short soft-optimal path shares with the demonstration (its start,
+its end, the part already followed) look visited 1.5-4 times, and pushes those
+demonstrated cells down. Measured on the 1.5-turn spiral (beta 94, 34 cells, E[mu]
+3.8x shorter at first): the start and end cells and the followed parts got a
+gradient of -1.1 to -2.8 beta every update, went to g = -1, and the greedy path
+swung between 0.2 and 0.56 match for 80 updates; with the projection it matches
+all 34 cells after 11 updates. (The sampled estimator compares visitation
+*distributions* for its own reason, see there.) The linear baseline keeps
 Ziebart's unscaled gradient: its clipped table cannot saturate that way, and it
 stays the paper's comparison; both share the step cost and the automatic beta.
 
 Exact runs stop early when the greedy path has been the same, reached the target
 and matched ``stop_match`` of the demonstrated cells for ``patience`` updates.
 :meth:`IRLConfig.paper` is the earlier formulation (beta = 5, 40 updates, Adam
-0.05, no early stop, no scaling) that the paper's rows are measured with.
+0.05, no early stop, no projection) that the paper's rows are measured with.
+The soft values and E[mu] come from the compiled Gauss-Seidel solver
+(:class:`~cosurg.lfd.soft_vi.ExactSolver`); ``solver="numpy"`` is the reference.
 
 Failure modes left. (1) Parts of a route that come within one cell of each other
 (``d = 1`` with ``j - i > 1``): no beta helps, the greedy path jumps across; at
 22^3 keep non-adjacent parts of a demonstration > 2 cells (~9 mm) apart or use a
 finer ``--grid``. Self-crossing loops are cut by :func:`~cosurg.lfd.mdp.discretise`
 for the same reason: a state is a cell, so a policy cannot pass one twice.
-(2) A long loop whose ends are close (a spiral's inner turns 3-4 cells apart
-across 60 cells) needs beta ~ 90; linear learns it, deep does not within the
-default updates. (3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) that
-disagree in their route: the mean visitation is learnt, and the greedy path
-follows one of them or neither.
+(2) A demonstrated cell whose net output saturates at g = -1 learns slowly (the
+tanh's slope is ~0 there); on the 40 mm U-turn the apex cell sat at -1 for ~15
+updates (match 0.91) before it recovered, so such runs take 30-40 updates.
+(3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) that disagree in their
+route: the mean visitation is learnt, and the greedy path follows one of them or
+neither.
 """
 
 from __future__ import annotations
@@ -74,6 +87,7 @@ from cosurg.lfd.history import IRLHistory
 from cosurg.lfd.mdp import GridMDP, greedy_rollout
 from cosurg.lfd.qlearning import QLearner, QLearningConfig
 from cosurg.lfd.soft_vi import (
+    ExactSolver,
     VisitationSolver,
     count_matrix,
     soft_policy,
@@ -82,8 +96,10 @@ from cosurg.lfd.soft_vi import (
 
 Algo = Literal["deep", "linear"]
 Estimator = Literal["exact", "sampled"]
+Solver = Literal["compiled", "numpy"]
 ALGOS: tuple[Algo, ...] = ("deep", "linear")
 ESTIMATORS: tuple[Estimator, ...] = ("exact", "sampled")
+SOLVERS: tuple[Solver, ...] = ("compiled", "numpy")
 Progress = Callable[[int, int], None]
 
 AUTO_MIN_SCALE = 5.0
@@ -96,6 +112,8 @@ class IRLConfig:
 
     Attributes:
         estimator: ``exact`` (soft VI + forward pass) or ``sampled`` (Algorithm 1).
+        solver: ``exact``: ``compiled`` (:class:`~cosurg.lfd.soft_vi.ExactSolver`) or
+            ``numpy``, the slower reference (the same fixed points to the tolerance).
         iterations: reward updates for ``exact``.
         episodes: Q-learning episodes for ``sampled``; the reward is updated every
             ``update_every`` episodes.
@@ -110,14 +128,15 @@ class IRLConfig:
             the target and matched at least ``stop_match`` of the demonstrated cells
             for this many updates in a row; 0 runs all ``iterations``.
         stop_match: see ``patience``.
-        match_length: deep, ``exact``: scale E[mu] to the demonstration's length
-            before the gradient (see the module docstring); linear never does.
+        project_length: deep, ``exact``: take the path-length component (the mean)
+            out of the reward gradient (see the module docstring); linear never does.
         step_margin: margin of the step cost [nats], see the module docstring.
         gamma: discount of the soft value iteration (``exact``).
         rollout_steps: step limit of greedy rollouts [moves].
     """
 
     estimator: Estimator = "exact"
+    solver: Solver = "compiled"
     iterations: int = 80
     episodes: int = 1000
     update_every: int = 10
@@ -127,7 +146,7 @@ class IRLConfig:
     detour_safety: float = 2.0
     patience: int = 5
     stop_match: float = 0.95
-    match_length: bool = True
+    project_length: bool = True
     step_margin: float = 1.0
     gamma: float = 1.0
     rollout_steps: int = 200
@@ -136,6 +155,8 @@ class IRLConfig:
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
             raise ConfigError(f"estimator: {self.estimator!r}; expected one of {ESTIMATORS}")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"solver: {self.solver!r}; expected one of {SOLVERS}")
         for name in ("iterations", "episodes", "update_every", "rollout_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: {getattr(self, name)}; expected >= 1")
@@ -175,7 +196,7 @@ class IRLConfig:
             iterations=40,
             learning_rate=0.05,
             patience=0,
-            match_length=False,
+            project_length=False,
         )
         return replace(base, **changes)  # type: ignore[arg-type]
 
@@ -259,7 +280,7 @@ class _NetReward(_RewardModel):
 
 class _MaxEntBase:
     algo: Algo
-    scales_visitation: bool = False  # may scale E[mu] to the demo's length (exact)
+    projects_length: bool = False  # may project the length out of the gradient (exact)
 
     def __init__(self, mdp: GridMDP, config: IRLConfig | None = None, seed: int = 0):
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
@@ -298,8 +319,11 @@ class _MaxEntBase:
         cost = scale + np.log(mdp.n_actions) + cfg.step_margin
         beta = np.float32(scale)
 
-        def mdp_reward() -> NDArray[np.float32]:
-            return (beta * model.values() - np.float32(cost)).astype(np.float32)
+        def mdp_reward(g: NDArray[np.float32] | None = None) -> NDArray[np.float32]:
+            g = model.values() if g is None else g
+            return (beta * g - np.float32(cost)).astype(np.float32)
+
+        kept: NDArray[np.float32] | None = None  # the reward an early stop returns
 
         rows: list[tuple[float, ...]] = []
 
@@ -319,31 +343,19 @@ class _MaxEntBase:
 
         t0 = time.perf_counter()
         if cfg.estimator == "exact":
-            solver = VisitationSolver(mdp.next_state)
-            counts_m = count_matrix(mdp.next_state)
+            exact = _exact_solver(cfg.solver, mdp.next_state, target, cfg.gamma)
             d0 = np.bincount(starts, minlength=mdp.n_states) / len(starts)
-            v = None
             q: NDArray[np.floating] = np.zeros((mdp.n_states, mdp.n_actions))
-
-            def solve(v0: NDArray[np.float64] | None) -> tuple[NDArray[np.float64], ...]:
-                q, v, _ = soft_value_iteration(
-                    mdp.next_state, mdp_reward(), target, cfg.gamma, v0, counts=counts_m
-                )
-                return q, v
-
             same, last = 0, None
             for it in range(1, cfg.iterations + 1):
-                q, v = solve(v)
-                mu, _ = solver.visitation(soft_policy(q, v), d0, target)
-                if self.scales_visitation and cfg.match_length:
-                    # The net's output is a tanh: a gradient whose sum is not zero
-                    # (the demonstration is longer than the soft-optimal paths, as on
-                    # every detour) moves all rewards together, and g saturates at +1
-                    # everywhere within 10 iterations (measured on a U-turn). The sum
-                    # is the path-length feature, which the step cost already fixes,
-                    # so it is projected out by matching E[mu] to the demo's length.
-                    mu = mu * (mu_d.sum() / mu.sum())
-                gnorm = model.ascend((beta * (mu_d - mu)).astype(np.float32))
+                checked = model.values().copy()
+                q, mu = exact.step(mdp_reward(checked), d0)
+                d_r = mu_d - mu  # dL/dr, eq. (4)
+                if self.projects_length and cfg.project_length:
+                    # The constant-reward direction is the path length, which the
+                    # fixed step cost sets: project it out (see the module docstring).
+                    d_r = d_r - d_r.mean()
+                gnorm = model.ascend((beta * d_r).astype(np.float32))
                 rows.append(row(it, q, gnorm))
                 if progress:
                     progress(it, cfg.iterations)
@@ -354,10 +366,14 @@ class _MaxEntBase:
                 same = same + 1 if fit and paths == last else (1 if fit else 0)
                 last = [list(p) for p in paths]
                 if cfg.patience and same >= cfg.patience:
+                    # Return the reward whose greedy paths were checked, not the one
+                    # after this update: that one may route differently (measured
+                    # with several demonstrations: match 0.24 after a stop at 1.0).
+                    kept = checked
                     if progress:
                         progress(cfg.iterations, cfg.iterations)
                     break
-            q, v = solve(v)
+            q = exact.final(mdp_reward(kept))
         else:
             learner = QLearner(mdp, target, cfg.qlearning, rng, cost)
             counts = np.zeros(mdp.n_states)
@@ -384,8 +400,8 @@ class _MaxEntBase:
         return IRLResult(
             algo=self.algo,
             estimator=cfg.estimator,
-            reward=model.values().copy(),
-            mdp_reward=mdp_reward(),
+            reward=(model.values() if kept is None else kept).copy(),
+            mdp_reward=mdp_reward(kept),
             q=q,
             history=IRLHistory(*(np.asarray(c) for c in zip(*rows, strict=True))),
             path=path,
@@ -393,6 +409,68 @@ class _MaxEntBase:
             wall_s=time.perf_counter() - t0,
             reward_scale=float(scale),
         )
+
+
+class _NumpyExact:
+    """The NumPy reference: warm-started Jacobi soft VI, time-stepped forward pass."""
+
+    def __init__(self, next_state: NDArray[np.int64], target: int, gamma: float) -> None:
+        self.next_state, self.target, self.gamma = next_state, target, gamma
+        self.counts = count_matrix(next_state)
+        self.forward = VisitationSolver(next_state)
+        self.v: NDArray[np.float64] | None = None
+
+    def _solve(self, reward: NDArray[np.float32]) -> NDArray[np.float64]:
+        q, self.v, _ = soft_value_iteration(
+            self.next_state, reward, self.target, self.gamma, self.v, counts=self.counts
+        )
+        return q
+
+    def step(
+        self, reward: NDArray[np.float32], d0: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(Q (S, A), E[mu] (S,)) of the soft-optimal policy under ``reward``."""
+        q = self._solve(reward)
+        assert self.v is not None
+        mu, _ = self.forward.visitation(soft_policy(q, self.v), d0, self.target)
+        return q, mu
+
+    def final(self, reward: NDArray[np.float32]) -> NDArray[np.float64]:
+        """Q (S, A) under ``reward``."""
+        return self._solve(reward)
+
+
+class _CompiledExact:
+    """:class:`~cosurg.lfd.soft_vi.ExactSolver`; each solve sweeps in the order of
+    decreasing value of the previous one (the reward changes little per update)."""
+
+    def __init__(self, next_state: NDArray[np.int64], target: int, gamma: float) -> None:
+        self.solver = ExactSolver(next_state)
+        self.target, self.gamma = target, gamma
+        self.order: NDArray[np.int64] | None = None
+        self.q = np.empty((self.solver.n_states, self.solver.n_actions))
+
+    def step(
+        self, reward: NDArray[np.float32], d0: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(Q (S, A), E[mu] (S,)); Q is a buffer that the next step overwrites."""
+        v, _ = self.solver.values(reward, self.target, self.gamma, self.order)
+        up = np.argsort(v, kind="stable")
+        mu, _ = self.solver.visitation(v, d0, self.target, self.gamma, order=up)
+        self.order = up[::-1].copy()
+        return self.solver.q(reward, v, self.target, self.gamma, out=self.q), mu
+
+    def final(self, reward: NDArray[np.float32]) -> NDArray[np.float64]:
+        v, _ = self.solver.values(reward, self.target, self.gamma, self.order)
+        return self.solver.q(reward, v, self.target, self.gamma)
+
+
+def _exact_solver(
+    solver: str, next_state: NDArray[np.int64], target: int, gamma: float
+) -> _NumpyExact | _CompiledExact:
+    if solver == "numpy":
+        return _NumpyExact(next_state, target, gamma)
+    return _CompiledExact(next_state, target, gamma)
 
 
 def _as_demos(
@@ -469,7 +547,7 @@ class DeepMaxEntIRL(_MaxEntBase):
     """MaxEnt Deep IRL (Wulfmeier et al. 2016): r = g(f, theta), the 16-8-1 net of eq. (1)."""
 
     algo: Algo = "deep"
-    scales_visitation = True
+    projects_length = True
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
         return _NetReward(self.mdp.n_states, self.config.step_size, self.config.weight_decay, rng)

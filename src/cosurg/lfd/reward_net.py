@@ -48,33 +48,35 @@ def init_params(
 
 
 def forward(params: Params) -> tuple[NDArray[np.float32], tuple[NDArray[np.float32], ...]]:
-    """g for every state. Returns (S,) values in (-1, 1) and the cache for :func:`backward`."""
-    a1 = params["W1"] + params["b1"]  # embedding lookup of all one-hot rows
-    h1 = np.maximum(a1, 0)
-    a2 = h1 @ params["W2"] + params["b2"]
-    h2 = np.maximum(a2, 0)
-    g = np.tanh(h2 @ params["W3"] + params["b3"][0])
-    return g, (a1, h1, a2, h2, g)
+    """g for every state. Returns (S,) values in (-1, 1) and the cache for :func:`backward`.
+
+    Compiled (:func:`cosurg.lfd._kernels.net_forward`), one state at a time: no
+    (S, 16) temporaries. Float32 parameters give float32 values, float64 ones float64.
+    """
+    from cosurg.lfd import _kernels
+
+    w1 = params["W1"]
+    g = np.empty(w1.shape[0], w1.dtype)
+    _kernels.net_forward(
+        w1, params["b1"], params["W2"], params["b2"], params["W3"], params["b3"], g
+    )
+    return g, (g,)
 
 
 def backward(
     params: Params, cache: tuple[NDArray[np.float32], ...], dg: NDArray[np.float32]
 ) -> Params:
     """Gradient of sum(dg * g) with respect to every parameter. dg: (S,)."""
-    a1, h1, a2, h2, g = cache
-    dz3 = dg * (1 - g * g)
-    d_h2 = np.outer(dz3, params["W3"])
-    dz2 = d_h2 * (a2 > 0)
-    d_h1 = dz2 @ params["W2"].T
-    dz1 = d_h1 * (a1 > 0)
-    return {
-        "W1": dz1,  # each state's embedding row gets its own gradient
-        "b1": dz1.sum(0),
-        "W2": h1.T @ dz2,
-        "b2": dz2.sum(0),
-        "W3": h2.T @ dz3,
-        "b3": np.array([dz3.sum()], dtype=dz3.dtype),
-    }
+    from cosurg.lfd import _kernels
+
+    (g,) = cache
+    grads = {k: np.empty_like(v) for k, v in params.items()}
+    _kernels.net_backward(
+        params["W1"], params["b1"], params["W2"], params["b2"], params["W3"], g,
+        np.asarray(dg, params["W1"].dtype), grads["W1"], grads["b1"], grads["W2"],
+        grads["b2"], grads["W3"], grads["b3"],
+    )  # fmt: skip
+    return grads
 
 
 class Adam:

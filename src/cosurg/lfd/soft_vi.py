@@ -2,7 +2,15 @@
 
 Soft value iteration with a stable log-sum-exp, then a forward pass of the
 state-visitation frequencies under the soft-optimal policy (Ziebart et al. 2008,
-Algorithm 1), both vectorised over the neighbour table.
+Algorithm 1). Two implementations of the same fixed points:
+
+* :class:`ExactSolver` (what IRL uses): compiled Gauss-Seidel sweeps in value
+  order, cold-started from V = -inf, and the forward pass as a linear solve
+  (:mod:`cosurg.lfd._kernels`); 3-6 sweeps a solve on 22^3 detours.
+* :func:`soft_value_iteration` and :class:`VisitationSolver`: the NumPy reference,
+  Jacobi sweeps and a time-stepped forward pass vectorised over the neighbour
+  table (36-38 sweeps a solve, warm-started, and one mat-vec per step). Kept as
+  the independent check of the compiled one and as the benchmark's "before".
 
 Rewards are per state entered; the target is terminal and absorbing:
 ``V(target) = r(target)``, and its mass leaves the forward pass once counted.
@@ -18,6 +26,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 IntArray = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
 
 
 def count_matrix(next_state: IntArray) -> sp.csr_matrix:
@@ -171,3 +180,111 @@ def soft_policy(q: NDArray[np.floating], v: NDArray[np.floating]) -> NDArray[np.
     p = np.exp(q - v[:, None])
     p /= p.sum(axis=1, keepdims=True)
     return p
+
+
+class ExactSolver:
+    """Soft values, soft policy and visitation frequencies on a fixed neighbour table,
+    compiled (see :mod:`cosurg.lfd._kernels`).
+
+    Holds the predecessor table (the transpose of ``next_state``) and the buffers of
+    a run, built once.
+
+    Args:
+        next_state: (S, A) neighbour table.
+    """
+
+    def __init__(self, next_state: IntArray) -> None:
+        from cosurg.lfd import _kernels
+
+        self._k = _kernels
+        # an own, writable copy: one compiled signature (GridMDP's table is read-only)
+        self.next_state = np.array(next_state, dtype=np.int64, order="C")
+        n_s, n_a = self.next_state.shape
+        self._indptr, self._src = _kernels.predecessors(self.next_state)
+        self._res = np.empty(n_s)
+        self._bfs: dict[int, IntArray] = {}
+        self.n_states, self.n_actions = n_s, n_a
+
+    def order_from(self, target: int) -> IntArray:
+        """(S,) states breadth-first from ``target``: the sweep order of a first solve."""
+        if target not in self._bfs:
+            self._bfs[target] = self._k.bfs_order(self._indptr, self._src, int(target))
+        return self._bfs[target]
+
+    def values(
+        self,
+        reward: NDArray[np.floating],
+        target: int,
+        gamma: float = 1.0,
+        order: IntArray | None = None,
+        tol: float = 1e-4,
+        max_sweeps: int = 2000,
+    ) -> tuple[FloatArray, int]:
+        """Soft values V (S,) with V(target) = r(target), and the sweeps used.
+
+        Starts from V = -inf (the iterates rise to the fixed point) and sweeps in
+        ``order``: best the states by decreasing value (a previous solution's,
+        ``np.argsort(-v)``); default breadth-first from the target.
+
+        Args:
+            reward: (S,) reward of each state entered.
+            tol: stop when a sweep changes no value by more than ``tol`` [nats].
+        """
+        r = np.ascontiguousarray(reward, dtype=np.float64)
+        v = np.full(self.n_states, -np.inf)
+        order = self.order_from(target) if order is None else np.asarray(order, np.int64)
+        n = self._k.soft_vi_sweeps(
+            self.next_state, r, int(target), float(gamma), v, order, tol, max_sweeps
+        )
+        return v, int(n)
+
+    def q(
+        self,
+        reward: NDArray[np.floating],
+        v: FloatArray,
+        target: int,
+        gamma: float = 1.0,
+        out: FloatArray | None = None,
+    ) -> FloatArray:
+        """Q (S, A) = r(s) + gamma V(s'), Q(target, .) = r(target) (into ``out`` if given)."""
+        q = np.empty((self.n_states, self.n_actions)) if out is None else out
+        r = np.ascontiguousarray(reward, dtype=np.float64)
+        self._k.soft_q(self.next_state, r, v, int(target), float(gamma), q)
+        return q
+
+    def visitation(
+        self,
+        v: FloatArray,
+        start_dist: NDArray[np.floating],
+        target: int,
+        gamma: float = 1.0,
+        order: IntArray | None = None,
+        tol: float = 1e-6,
+        max_sweeps: int = 1000,
+    ) -> tuple[FloatArray, int]:
+        """Expected visits of each state under the soft policy of ``v``, from
+        ``start_dist`` until the target (counted once, absorbing).
+
+        Args:
+            v: (S,) soft values (:meth:`values`).
+            start_dist: (S,) initial state distribution.
+            order: sweep order, best by increasing value; default ``np.argsort(v)``.
+            tol: stop when the mass not yet at the target is below ``tol`` (relative).
+        Returns:
+            (mu (S,), sweeps used). mu sums to the expected path length + 1.
+        """
+        order = np.argsort(v, kind="stable") if order is None else np.asarray(order, np.int64)
+        d0 = np.ascontiguousarray(start_dist, dtype=np.float64)
+        mu = np.empty(self.n_states)
+        n = self._k.visitation_push(
+            self.next_state, v, float(gamma), d0, int(target), order, tol, max_sweeps, mu,
+            self._res,
+        )  # fmt: skip
+        return mu, int(n)
+
+    def policy(self, v: FloatArray, gamma: float = 1.0) -> FloatArray:
+        """pi(a|s) (S, A) of the soft values ``v``: softmax_a gamma V(s'_a) (the
+        target's row is never used: it absorbs)."""
+        pi = np.empty((self.n_states, self.n_actions))
+        self._k.soft_policy(self.next_state, v, float(gamma), pi)
+        return pi

@@ -177,7 +177,8 @@ def test_dropout_holds_within_30_ms(serve):
         f"measured_cp (server killed {1e3 * (killed_at - robot.last_fresh_s):.1f} ms after it)"
     )
     assert sent_after <= 0.030  # nothing sent once measured_cp is 30 ms old
-    # The hold is declared by a 2 ms poll: later only when this machine is overloaded.
+    # The hold is declared when the 30 ms silence deadline wakes the wait: later only when
+    # this machine is overloaded.
     assert hold_after <= 0.1
     robot.close()
 

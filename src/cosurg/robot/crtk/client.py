@@ -370,15 +370,22 @@ class CRTKArm(RobotBackend):
             return dt
         self._update_setpoint(dt)  # the per-period rate limit, before sending
         sp = self._setpoint.copy()
+        wire = pose_to_wire(forward(sp)) if self._mode == "cp" else sp
+        # The 30 ms rule is checked again right before sending (the work above may
+        # have been preempted); last_sent_s is that instant.
+        now = time.monotonic()
+        if now - self.last_fresh_s > self.silence_s:
+            self._hold(now)
+            return dt
         stamp = self.t.now()
         if self._mode == "cp":
-            self._pub_servo_cp(stamp, pose_to_wire(forward(sp)))
+            self._pub_servo_cp(stamp, wire)
         else:
-            self._pub_servo_jp(stamp, WIRE_JOINT_NAMES, sp)
+            self._pub_servo_jp(stamp, WIRE_JOINT_NAMES, wire)
         if self._jaw_setpoint != self._jaw_sent:
             self._pub_jaw(stamp, (JAW_NAME,), np.array([self._jaw_setpoint]))
             self._jaw_sent = self._jaw_setpoint
-        self.last_sent_s = time.monotonic()
+        self.last_sent_s = now
 
         # An arm that echoes commands in setpoint_js (the served simulator, a dVRK in
         # servo_jp) is waited for up to silence_s; otherwise 1.5 dt, then its latest state.

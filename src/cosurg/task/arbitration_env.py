@@ -26,12 +26,11 @@ fixed), and the trial seed (the disturbance direction and the participant's nois
   ``w_authority`` times the integral of alpha² [s]: the **authority term**. Shared
   control that takes the operator out is not shared control: without the term, the
   best policy hands the autonomy (which follows the planned path) nearly all the
-  authority. The term prices authority by the operator's error: if the tool's
-  deviation falls like (1 - alpha) times the operator's own deviation d_op, the cost
-  per tick ``w_error (1 - alpha) d_op + w_authority alpha²`` is least at
-  ``alpha = w_error d_op / (2 w_authority)``, so the alpha the operator's error
-  justifies grows with that error, and full authority needs d_op >= 2 w_authority /
-  w_error: 1 mm at the defaults (the paper's rule-set thresholds are 0.2 and 0.4 mm).
+  authority. With it, authority has a price that grows with alpha: at the defaults
+  (``w_authority = w_error = 1``) holding alpha = 1 for a second costs as much as
+  1 mm s of path error, alpha = 0.5 a quarter of that, so the autonomy's share has to
+  be bought with the path error it saves. What PPO learns with it is measured in
+  ``benchmarks/bench_rl.py`` (``--w-authority`` sets the weight).
 * **Termination**: success (the tool within ``target_radius_mm`` of the target);
   truncation at ``time_limit_s``.
 * **info**: ``alpha``, ``participant``, ``path``, ``disturbance``, ``trial_seed``,
@@ -74,10 +73,9 @@ W_TIME = 0.5
 """Default weight of the completion time [1 / s]."""
 W_SMOOTH = 0.2
 """Default weight of alpha's total variation."""
-W_AUTHORITY = 0.5
+W_AUTHORITY = 1.0
 """Default weight of the authority term, the integral of alpha² [1 / s]: with
-``w_error = 1``, an operator's deviation of 1 mm justifies full authority (module
-docstring)."""
+``w_error = 1``, full authority for 1 s costs as much as 1 mm s of path error."""
 MAX_DELTA_ALPHA = 0.05
 """Default largest change of alpha per tick (``action="delta"``)."""
 

@@ -94,6 +94,7 @@ def _ray_or_skip() -> None:
         pytest.skip("ray is not importable (pip install 'cosurg[ray]')")
 
 
+@pytest.mark.slow  # importing ray takes seconds
 def test_an_unreachable_ray_address_fails_before_any_work() -> None:
     _ray_or_skip()
     with pytest.raises(ConfigError, match="127.0.0.1:9: no Ray cluster answers"):

@@ -120,7 +120,7 @@ def test_grids_and_linked_fields_make_unique_points(tmp_path: Path) -> None:
 def test_wilson_interval_matches_the_formula() -> None:
     lo, hi = wilson(8, 10)  # textbook value: 0.490 .. 0.943
     assert (round(lo, 3), round(hi, 3)) == (0.490, 0.943)
-    assert wilson(0, 5)[0] == 0.0 and wilson(5, 5)[1] == 1.0
+    assert wilson(0, 3)[0] == 0.0 and wilson(3, 3)[1] == 1.0  # exactly, not 5.6e-17
 
 
 def _records(out: Path) -> dict[str, dict[str, Any]]:

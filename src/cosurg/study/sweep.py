@@ -760,6 +760,7 @@ def _axis_plot(
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 4))
     x = np.arange(len(axis.points))
     labels = [", ".join(_fmt(v) for v in c) for c in axis.values]
+    any_effect = False
     for c, name in enumerate(names):
         rs = [agg[p, name] for p in axis.points]
         f = np.asarray([r["fraction"] for r in rs])
@@ -774,6 +775,7 @@ def _axis_plot(
                 [[r["effect"] - r["effect_lo"], r["effect_hi"] - r["effect"]] for r in rs]
             ).T
             a2.errorbar(x, e, yerr=np.clip(np.nan_to_num(eerr), 0, None), **style)
+            any_effect = True
     for ax, yl in (
         (a1, "fraction of studies reproducing (Wilson 95 % CI)"),
         (a2, "effect size (95 % CI)"),
@@ -785,7 +787,7 @@ def _axis_plot(
     a1.set_ylim(-0.05, 1.05)
     a2.axhline(0, color="k", lw=0.5)
     a1.legend(fontsize=7, loc="best")
-    if a2.lines:
+    if any_effect:
         a2.legend(fontsize=7, loc="best")
     return png(fig)
 

@@ -21,7 +21,7 @@ from cosurg.lfd import IRLConfig
 from cosurg.study.paths import learn_paths
 from cosurg.study.protocol import StudyConfig
 from cosurg.study.summary import StudyTask, run_summary_study
-from cosurg.study.sweep import load_spec, study_seed, wilson
+from cosurg.study.sweep import aggregate, load_spec, study_seed, sweep_html, wilson
 
 BASE = """
 [sweep]
@@ -190,3 +190,24 @@ def test_killed_mid_sweep_resume_loses_no_finished_study(tmp_path: Path, cache: 
     assert all(finished[k] == v for k, v in _records(ref).items() if k in finished)
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--resume"]) == 0
     assert _records(out) == _records(ref)
+
+
+def test_summary_page_has_a_plot_and_a_table_per_axis(tmp_path: Path) -> None:
+    spec = _spec(
+        tmp_path,
+        '[[axis]]\nname = "g"\ngrid = { "task.shared.horizon" = [5, 10], '
+        '"participants.noise_scale" = [1, 4, 2] }\n' + AXIS,
+    )
+    s = load_spec(spec)
+    names = ["path_error_auto_vs_none", "irl_convergence"]
+    rows = aggregate(
+        [
+            {"point": p.index, "verdicts": {n: v for n in names}, "effects": {n: e for n in names}}
+            for p in s.points
+            for v, e in (("reproduced", 0.5), ("not reproduced", 0.1))
+        ],
+        names,
+    )
+    page = sweep_html(s, rows, names, 1.0)
+    assert page.count("<img") == 2 and page.count("<table>") == 2
+    assert "1/2 = 0.50" in page and "d 0.30 [" in page  # mean of 0.5 and 0.1, t CI

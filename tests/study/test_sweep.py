@@ -180,13 +180,11 @@ def test_killed_mid_sweep_resume_loses_no_finished_study(tmp_path: Path, cache: 
         if len(list((out / "studies").glob("*.json"))) >= 2:
             break
         time.sleep(0.02)
-    killed = proc.poll() is None
+    assert proc.poll() is None, "the sweep ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     finished = _records(out)
-    assert finished, "no study finished before the kill"
-    if killed:
-        print(f"\nkilled with {len(finished)} of 12 studies stored")
+    assert 2 <= len(finished) < 12, len(finished)  # killed mid-sweep
     assert all(finished[k] == v for k, v in _records(ref).items() if k in finished)
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "1", "--resume"]) == 0
     assert _records(out) == _records(ref)

@@ -22,6 +22,25 @@ learned median path error below auto's and none's, completion time no worse than
 Figures are printed as measured, with the verdict on each target.
 
 Requires the ``cosurg[rl]`` extra. Uses one torch thread (the machine has 2 cores).
+
+Measured on 2026-12-16 (2 cores shared with four other jobs, load 6-9: wall times are
+not representative), PPO defaults, 4 envs, seed 0, held-out participants from seed
+10 000; median path error [mm s], median time [s], mean alpha:
+
+    run                                 learned          auto             none
+    w_authority 0 (before the term)     0.144            7.26             -
+    w_authority 0.5, 131 k, 5 people    0.145 3.98 0.99  5.36 5.96 0.04   6.47 6.02 0
+    w_authority 1 (default), 41 k, 3    7.24  6.69 0.02  7.26 6.77 0.04   8.63 6.72 0
+    w_authority 2, 41 k, 3 people       4.53  6.26 0.12  7.26 6.77 0.04   8.63 6.72 0
+
+At 0.5 the policy still hands the autonomy nearly all the authority. At 1 and 2, after
+41 k steps, it keeps alpha low: at 1 it is auto's equal (7.24 vs 7.26 mm s: the
+target "below auto's" is met by 0.2 %, not by a meaningful margin), and its return
+(-11.0) is worse than what the constant alpha = 0.5 of "simple" scores under the same
+reward (about -5.3 from simple's medians: 1.62 + 0.5 x 4.96 + 1 x 0.25 x 4.96): PPO
+with default hyper-parameters did not find the shared optimum in 41 k steps.
+Reproduce: ``--part arbitration --steps 40000 --eval-every 40000 --n-eval 3
+--w-authority 1``.
 """
 
 from __future__ import annotations

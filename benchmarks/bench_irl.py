@@ -10,7 +10,8 @@ and CPU time, updates, demo match and reproduction error (mean/max distance from
 the smoothed planned path to the demonstration), with the load average. Above
 ``--full-up-to`` (NumPy) or ``--full-up-to-compiled`` cells per axis only
 ``--probe`` updates run and the whole run is extrapolated to ``iterations``
-updates (marked ``~``; an upper bound for the new method, which stops early).
+updates (marked ``~``; "new/np" as many as "new" took at that resolution when it
+ran fully, else ``iterations``, an upper bound since it stops early).
 Target: new, 22^3 (the default): <= 2 s.
 
 Section "shapes": the smallest length/distance ratio of a generated shape
@@ -57,12 +58,12 @@ def first_good(h: IRLHistory) -> tuple[int, float]:
 
 
 RESOLUTION_METHODS = {
-    # the paper's formulation and the NumPy solver (issue 10's "today")
-    "old": (IRLConfig.paper(solver="numpy"), False),
-    # the new formulation with the NumPy solver: what the compiled solver replaces
-    "new/np": (IRLConfig(solver="numpy"), True),
     # the defaults: new formulation, compiled Gauss-Seidel solver
     "new": (IRLConfig(), True),
+    # the new formulation with the NumPy solver: what the compiled solver replaces
+    "new/np": (IRLConfig(solver="numpy"), True),
+    # the paper's formulation and the NumPy solver (issue 10's "today")
+    "old": (IRLConfig.paper(solver="numpy"), False),
 }
 
 
@@ -73,6 +74,14 @@ def load() -> str:
 
 def resolution(full_up_to: int, full_up_to_compiled: int, probe: int) -> None:
     demo = load_bundled(1)
+    # The compiled solver's one-time cost per process (numba import, cached kernels
+    # loaded on their first call), kept out of the per-demonstration figures.
+    t0, c0 = time.perf_counter(), time.process_time()
+    learn(demo.positions, "deep", IRLConfig(iterations=1), mdp=GridMDP(Grid(shape=(4, 4, 4))))
+    print(
+        f"compiled solver start-up, once per process: {time.perf_counter() - t0:.2f} s wall, "
+        f"{time.process_time() - c0:.2f} s cpu"
+    )
     print(f"exact deep IRL on bundled:1 against resolution (load {load()}; ~: extrapolated")
     print(f"from {probe} updates; cpu = process time, less sensitive to the load than wall)")
     print(
@@ -84,6 +93,7 @@ def resolution(full_up_to: int, full_up_to_compiled: int, probe: int) -> None:
         t0, c0 = time.perf_counter(), time.process_time()
         mdp = GridMDP(grid)
         build_s, build_cpu = time.perf_counter() - t0, time.process_time() - c0
+        new_updates = None  # updates of the full "new" run: new/np takes as many
         for method, (cfg, fit) in RESOLUTION_METHODS.items():
             full = n <= (full_up_to_compiled if cfg.solver == "compiled" else full_up_to)
             run_cfg = cfg if full else replace(cfg, iterations=probe, patience=0)
@@ -98,9 +108,11 @@ def resolution(full_up_to: int, full_up_to_compiled: int, probe: int) -> None:
                 m, x = reproduction_error(plan.smooth_mm, demo.positions)
                 quality = f"{done.summary.demo_match:>6.2f} {m:>8.3f} / {x:5.3f}"
                 updates = f"{len(res.history):>7}"
+                new_updates = len(res.history) if method == "new" else new_updates
             else:
-                # Old: a fixed 40 updates. New: at most `iterations` (early stop).
-                est = cfg.iterations
+                # Old: a fixed 40 updates. New/np: as many as "new" took (the same
+                # reward to the solvers' tolerance), else at most `iterations`.
+                est = new_updates if method == "new/np" and new_updates else cfg.iterations
                 k = est / len(res.history)
                 whole = f"~{per * est + build_s:7.1f}s ~{cpu * k + build_cpu:6.1f}s"
                 quality = f"{'-':>6} {'-':>18}"

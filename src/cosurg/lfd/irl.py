@@ -62,12 +62,17 @@ Failure modes left. (1) Parts of a route that come within one cell of each other
 22^3 keep non-adjacent parts of a demonstration > 2 cells (~9 mm) apart or use a
 finer ``--grid``. Self-crossing loops are cut by :func:`~cosurg.lfd.mdp.discretise`
 for the same reason: a state is a cell, so a policy cannot pass one twice.
-(2) A demonstrated cell whose net output saturates at g = -1 learns slowly (the
-tanh's slope is ~0 there); on the 40 mm U-turn the apex cell sat at -1 for ~15
-updates (match 0.91) before it recovered, so such runs take 30-40 updates.
-(3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) that disagree in their
-route: the mean visitation is learnt, and the greedy path follows one of them or
-neither.
+(2) A demonstrated cell whose net output the shared layers drive to g = -1 learns
+slowly or not at all: its own gradient stays positive, but the ~10^4 other cells
+move W2, W3 and b3, and the tanh's slope and the cell's ReLUs pass it almost
+nothing once it is there. Measured: the 40 mm U-turn's apex sat at -1 for ~15
+updates (match 0.91) before it recovered (such runs take 30-40 updates); with
+``learn_joint`` on a 25 mm U-turn and an approach from 15 mm away (seed 0), the
+first demonstration's second cell went from 0 to -1 in 6 updates with a gradient
+of +12 on it throughout, and its greedy path took the shortcut (match 0.12).
+(3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) whose routes run one
+cell apart or disagree: the mean visitation is learnt, and a greedy path mixes
+them or follows one of them.
 """
 
 from __future__ import annotations

@@ -15,9 +15,11 @@ Safety across the wire:
   (waits ``ready_timeout_s``, then a :class:`RobotError` saying what to do);
 * once commanding, a FAULT, DISABLED or PAUSED state (or un-homing) raises
   :class:`RobotError` at the next call and nothing more is sent;
-* no fresh ``measured_cp`` for ``silence_s`` (30 ms): the backend *holds* --
-  it sends nothing until fresh data is back (then it restarts from the arm's
-  setpoint) -- and raises :class:`RobotError` after ``lost_s`` of silence;
+* no fresh ``measured_cp`` for ``silence_s`` (30 ms, checked again right before
+  each send, and woken at that deadline rather than polled): the backend *holds*
+  -- it sends nothing until fresh data is back (then it restarts from the arm's
+  setpoint; :attr:`holds` counts it) -- and raises :class:`RobotError` after
+  ``lost_s`` of silence;
 * messages whose stamp is not newer than the last one (out of order) or older
   than ``silence_s`` (stale) are rejected and counted in :attr:`rejected`.
 

@@ -338,3 +338,32 @@ def test_serve_crtk_without_master_is_one_line_exit_2(ros_master):
         f"cosurg: error: ROS 1: no master at ROS_MASTER_URI=http://127.0.0.1:{port}; start one "
         "bound to loopback: rosmaster --core -p PORT (with ROS_IP=127.0.0.1)"
     ]
+
+
+@pytest.mark.slow
+def test_cosurg_live_drives_the_served_arm_over_ros1(serve, tmp_path):
+    """The README's recipe: ``cosurg live --robot crtk-ros1`` against ``serve-crtk``."""
+    import socket
+
+    from cosurg.study.store import StudyStore
+
+    srv = serve("--enabled", namespace="PSM1")  # crtk-ros1's default namespace
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    out = tmp_path / "live"
+    res = subprocess.run(
+        [sys.executable, "-m", "cosurg.cli", "live", "--participant", "P01", "--out", str(out),
+         "--device", "simulated", "--protocol", "single", "--mode", "auto", "--autostart",
+         "--no-questionnaire", "--robot", "crtk-ros1", "--port", str(port)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    log = srv.stop()
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:] + log[-2000:]
+    with StudyStore.open(out / "study.db") as store:
+        (row,) = store.trials()
+        stats = store.live_stats(row["id"])
+        rec = store.samples(row["id"])
+    assert row["status"] == "done" and stats["robot"] == "crtk-ros1"
+    # The served arm moved the tool from the start along the path (mm, task frame).
+    assert np.linalg.norm(rec["measured"][-1] - rec["measured"][0]) > 10.0

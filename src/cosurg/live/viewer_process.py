@@ -202,18 +202,9 @@ class ViewerProcess:
         """See :meth:`Viewer.show_trial <cosurg.live.viewer.Viewer.show_trial>`."""
         self._send("show_trial", scene)
 
-    def set_phase(
-        self,
-        state: str,
-        text: str,
-        trial: str = "",
-        mode: str = "",
-        *,
-        start: bool = False,
-        ready: bool = False,
-    ) -> None:
-        """See :meth:`Viewer.set_phase <cosurg.live.viewer.Viewer.set_phase>`."""
-        self._send("set_phase", state, text, trial, mode, start=start, ready=ready)
+    def set_phase(self, *a: Any, **k: Any) -> None:
+        """See :meth:`Viewer.set_phase <cosurg.live.viewer.Viewer.set_phase>` (same arguments)."""
+        self._send("set_phase", *a, **k)
 
     def ask_questionnaire(self, modes: Sequence[str], note: str = "") -> None:
         """Show the questionnaire; submissions arrive in :attr:`answers`."""

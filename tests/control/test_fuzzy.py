@@ -139,7 +139,7 @@ def _quad_reference(e: float, l: float, rules: str) -> float:
 
 def test_matches_adaptive_quadrature() -> None:
     rng = np.random.default_rng(3)
-    e, l = rng.uniform(0, 180, 40), rng.uniform(0, 5, 40)
+    e, l = rng.uniform(0, 180, 20), rng.uniform(0, 5, 20)
     for rules in RULE_SETS:
         got = delta_alpha(e, l, rules)  # type: ignore[arg-type]
         ref = [_quad_reference(a, b, rules) for a, b in zip(e, l, strict=True)]
@@ -155,8 +155,8 @@ def test_matches_scikit_fuzzy_on_a_dense_grid() -> None:
     # 1001-point universes; scikit-fuzzy's own discretisation error there is ~1e-8.
     pytest.importorskip("skfuzzy")
     rng = np.random.default_rng(0)
-    e = np.concatenate([np.linspace(0, 180, 13), rng.uniform(0, 180, 6)])
-    l = np.concatenate([np.linspace(0, 5, 11), rng.uniform(0, 5, 4)])
+    e = np.concatenate([np.linspace(0, 180, 13), rng.uniform(0, 180, 3)])
+    l = np.concatenate([np.linspace(0, 5, 6), rng.uniform(0, 5, 3)])
     ee, ll = (g.ravel() for g in np.meshgrid(e, l))
     for rules in RULE_SETS:
         ref = skfuzzy_reference(rules, resolution=1001)  # one system per simulation

@@ -276,12 +276,17 @@ class Viewer:
         def _(_client: Any) -> None:
             source.set_connected(self.clients > 0)
 
-    def close(self) -> None:
-        """Stop the thread and the server. Idempotent."""
+    def close(self, flush_s: float = 0.3) -> None:
+        """Stop the thread, apply what was still pending (the last phase, the questionnaire's
+        result), give the page ``flush_s`` [s] to receive it, and stop the server. Idempotent."""
         if self._stop.is_set():
             return
         self._stop.set()
         self._thread.join(timeout=2.0)
+        if not self._thread.is_alive():
+            self._apply_requests()
+            if self.clients:
+                time.sleep(flush_s)
         self.server.stop()
 
     # ------------------------------------------------------------- building

@@ -29,6 +29,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -163,30 +164,25 @@ class LiveSlot:
     def __init__(self, horizon: int, *, shared: bool = False, _raw: Any = None) -> None:
         self.horizon = int(horizon)
         n = self.I_PRED + 3 * self.horizon
-        if shared and _raw is None:
+        fresh = _raw is None  # else: a view, rebuilt in another process, of a shared slot
+        if shared and fresh:
             import multiprocessing.sharedctypes as sc
 
-            _raw = (sc.RawArray("d", n), sc.RawArray("q", 1))
+            _raw = (sc.RawArray("d", n), sc.RawArray("q", 1))  # zero-filled
         self._raw = _raw
         if _raw is None:
             self.buf = np.zeros(n)
             self._seq = np.zeros(1, dtype=np.int64)
-            self.buf[self.I_RULE] = -1.0
         else:
             self.buf = np.frombuffer(_raw[0], dtype=np.float64)
             self._seq = np.frombuffer(_raw[1], dtype=np.int64)
-            if not shared:  # a view rebuilt in another process: keep what is there
-                return
-            self.buf[:] = 0.0
+        if fresh:
             self.buf[self.I_RULE] = -1.0
 
     def __reduce__(self) -> tuple[Any, ...]:
         if self._raw is None:
             raise TypeError("LiveSlot: only a shared=True slot can go to another process")
-        return (LiveSlot, (self.horizon,), {"_raw": self._raw})
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(self.horizon, _raw=state["_raw"])  # type: ignore[misc]
+        return (partial(LiveSlot, _raw=self._raw), (self.horizon,))
 
     @property
     def seq(self) -> int:

@@ -24,7 +24,6 @@ The child dies with its parent (``PR_SET_PDEATHSIG`` and a watchdog on the paren
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
 import queue
@@ -46,7 +45,7 @@ _STARTUP_S = 120.0  # viser's first import and bind, on a loaded machine
 
 
 class SharedFlag:
-    """A ``threading.Event``-like flag in shared memory (set, clear, is_set, wait)."""
+    """A ``threading.Event``-like flag in shared memory (set, clear, is_set)."""
 
     def __init__(self, cells: Any, index: int) -> None:
         self._a = np.frombuffer(cells, dtype=np.int64)
@@ -60,14 +59,6 @@ class SharedFlag:
 
     def is_set(self) -> bool:
         return bool(self._a[self._i])
-
-    def wait(self, timeout: float | None = None) -> bool:
-        end = math.inf if timeout is None else time.monotonic() + timeout
-        while not self.is_set():
-            if time.monotonic() >= end:
-                return False
-            time.sleep(0.005)
-        return True
 
 
 class _GizmoSink:

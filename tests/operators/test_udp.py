@@ -380,7 +380,9 @@ def test_the_default_port_is_9870_on_loopback():
     try:
         src.open()
     except DeviceError as exc:  # something else holds 9870 on this machine
-        pytest.skip(f"port 9870 is taken here: {exc}")
+        why = f"port 9870 is taken here: {exc}"
+        print(f"\nSKIP default UDP port: {why}")
+        pytest.skip(why)
     try:
         assert src.address == ("127.0.0.1", 9870)
         assert _proc_net_udp_ports()[9870] == "127.0.0.1"

@@ -35,7 +35,9 @@ def ros_master() -> Iterator[str]:
         import rosmaster.master
         import rospy  # noqa: F401
     except ImportError as err:
-        pytest.skip(f"ROS 1 not installed ({err}): run 'make ros'")
+        why = f"ROS 1 not installed ({err}): run 'make ros'"
+        print(f"\nSKIP ROS 1 tests: {why}")
+        pytest.skip(why)
     port = free_port()
     uri = f"http://127.0.0.1:{port}"
     os.environ.update(ROS_MASTER_URI=uri, ROS_IP="127.0.0.1", ROS_HOSTNAME="127.0.0.1")

@@ -251,7 +251,8 @@ def _executor_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from cosurg.study.sweep import load_spec, run_sweep
+    from cosurg.study.sweep import run_sweep
+    from cosurg.study.sweep_spec import load_spec
 
     spec = load_spec(args.spec, studies=args.studies, seed=args.seed)  # checked before any work
     print(
@@ -266,7 +267,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_power(args: argparse.Namespace) -> int:
     from cosurg.study.power import describe, parse_range, run_power
-    from cosurg.study.sweep import load_base
+    from cosurg.study.sweep_spec import load_base
 
     ns = parse_range(args.participants)
     if args.seed < 0:

@@ -15,7 +15,7 @@ from cosurg.lfd import IRLConfig
 from cosurg.study.paths import learn_paths
 from cosurg.study.power import DEFAULT_FINDINGS, parse_range
 from cosurg.study.protocol import StudyConfig
-from cosurg.study.sweep import wilson
+from cosurg.study.sweep_output import wilson
 
 TINY = """
 [base]

@@ -21,7 +21,9 @@ from cosurg.lfd import IRLConfig
 from cosurg.study.paths import learn_paths
 from cosurg.study.protocol import StudyConfig
 from cosurg.study.summary import StudyTask, run_summary_study
-from cosurg.study.sweep import aggregate, load_spec, study_seed, sweep_html, wilson
+from cosurg.study.sweep import study_seed
+from cosurg.study.sweep_output import aggregate, sweep_html, wilson
+from cosurg.study.sweep_spec import load_spec
 
 BASE = """
 [sweep]

@@ -10,7 +10,8 @@
 * :mod:`~cosurg.study.inputs`, :mod:`~cosurg.study.figures`, :mod:`~cosurg.study.report`:
   the report.
 * :mod:`~cosurg.study.summary`: summary-only studies (per-trial metrics, no samples);
-  :mod:`~cosurg.study.executor` (local | ray); :mod:`~cosurg.study.sweep` and
+  :mod:`~cosurg.study.executor` (local | ray); :mod:`~cosurg.study.sweep_spec`,
+  :mod:`~cosurg.study.sweep`, :mod:`~cosurg.study.sweep_output` and
   :mod:`~cosurg.study.power`: ``cosurg sweep`` and ``cosurg power``.
 
 The names below are imported on first use (:func:`cosurg._exports.lazy`), so
@@ -57,7 +58,7 @@ _WHERE: dict[str, str] = {
     "StudyTask": "summary",
     "run_summary_study": "summary",
     "make_executor": "executor",
-    "load_spec": "sweep",
+    "load_spec": "sweep_spec",
     "run_sweep": "sweep",
     "run_power": "power",
 }

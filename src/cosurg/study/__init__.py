@@ -7,8 +7,8 @@
 * :mod:`~cosurg.study.metrics`, :mod:`~cosurg.study.outcome`: per-trial metrics.
 * :mod:`~cosurg.study.stats`: Kruskal-Wallis + Dunn, Friedman + Wilcoxon.
 * :mod:`~cosurg.study.findings`: the paper's findings as named specs (no matplotlib).
-* :mod:`~cosurg.study.inputs`, :mod:`~cosurg.study.figures`, :mod:`~cosurg.study.report`:
-  the report.
+* :mod:`~cosurg.study.inputs`, :mod:`~cosurg.study.figures`, :mod:`~cosurg.study.report`,
+  :mod:`~cosurg.study.html`: the report.
 * :mod:`~cosurg.study.summary`: summary-only studies (per-trial metrics, no samples);
   :mod:`~cosurg.study.executor` (local | ray); :mod:`~cosurg.study.sweep_spec`,
   :mod:`~cosurg.study.sweep`, :mod:`~cosurg.study.sweep_output` and

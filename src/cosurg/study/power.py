@@ -26,8 +26,9 @@ from typing import Any
 
 from cosurg.errors import ConfigError
 from cosurg.study.findings import FINDINGS, FindingSpec
+from cosurg.study.html import page
 from cosurg.study.sweep import run_studies
-from cosurg.study.sweep_output import aggregate, page, png, write_csv
+from cosurg.study.sweep_output import aggregate, png, write_csv
 from cosurg.study.sweep_spec import Point, Setup, set_field
 
 __all__ = ["DEFAULT_FINDINGS", "POWER_TARGET", "PowerResult", "parse_range", "run_power"]

@@ -22,9 +22,7 @@ one entry of :data:`PATH_FIGURES`.
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import json
 import math
 import os
@@ -50,6 +48,7 @@ from cosurg.study.findings import (
     mode_comparisons,
     trial_values,
 )
+from cosurg.study.html import Cell, img, page, para, png_uri, table
 from cosurg.study.inputs import REPORT_METRICS, ReportInputs, Representative, compute_stats
 from cosurg.study.protocol import LIKERT_STATEMENTS, LikertAnswer
 from cosurg.study.stats import DEFAULT_MODES, MetricSummary, PairwiseResult
@@ -134,69 +133,6 @@ _p = fmt_p
 _float = as_float
 
 
-def _png(fig: Figure, dpi: int = 100) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
-
-
-# ------------------------------------------------------------------ HTML
-
-
-@dataclass(frozen=True)
-class _Cell:
-    text: str
-    cls: str = ""
-
-
-def _table(head: Sequence[str], rows: Iterable[Sequence[str | _Cell]], cls: str = "") -> str:
-    e = html.escape
-    out = [f'<table class="{cls}">' if cls else "<table>", "<thead><tr>"]
-    out += [f"<th>{e(h)}</th>" for h in head]
-    out.append("</tr></thead><tbody>")
-    for row in rows:
-        out.append("<tr>")
-        for c in row:
-            if isinstance(c, _Cell):
-                out.append(f'<td class="{e(c.cls)}">{e(c.text)}</td>')
-            else:
-                out.append(f"<td>{e(c)}</td>")
-        out.append("</tr>")
-    out.append("</tbody></table>")
-    return "".join(out)
-
-
-def _img(uri: str, alt: str) -> str:
-    e = html.escape(alt)
-    return f'<figure><img src="{uri}" alt="{e}"><figcaption>{e}</figcaption></figure>'
-
-
-def _para(text: str, cls: str = "") -> str:
-    return f'<p class="{cls}">{html.escape(text)}</p>' if cls else f"<p>{html.escape(text)}</p>"
-
-
-_CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0 auto;
-max-width:1200px;padding:1em 2em;color:#222;line-height:1.4}
-h1{font-size:1.6em;margin-bottom:.2em}h2{border-bottom:2px solid #ddd;padding-bottom:.2em;
-margin-top:2em}h3{margin-bottom:.3em}
-table{border-collapse:collapse;margin:.5em 0 1em;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.25em .5em;text-align:left;vertical-align:top}
-th{background:#f3f3f3}tbody tr:nth-child(even){background:#fafafa}
-figure{margin:1em 0}img{max-width:100%;height:auto;border:1px solid #eee}
-figcaption{font-size:.85em;color:#555}
-pre{background:#f6f6f6;padding:.6em;overflow-x:auto;font-size:.8em;max-height:24em}
-.banner{background:#fff4d6;border:1px solid #e6c35c;padding:.6em 1em;font-weight:600}
-.reproduced{background:#d9f2d9;font-weight:600}
-.not-reproduced{background:#f8d7d7;font-weight:600}
-.not-testable{background:#e8e8e8;font-weight:600}
-.better{background:#d9f2d9;font-weight:600}.worse{background:#f8d7d7;font-weight:600}
-.no-significant-difference{background:#e8e8e8;font-weight:600}
-.note{color:#555;font-size:.9em}nav ol{columns:2}
-.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(480px,1fr));gap:.5em}
-"""
-
-
 _REFERENCE_TEXT = {
     "planned": "planned (the smoothed LfD path the autonomy follows)",
     "demonstration": "demonstration (the recorded demonstration the path was learned from)",
@@ -218,7 +154,7 @@ def _section_study(inputs: ReportInputs) -> list[str]:
     out = []
     if simulated:
         out.append(
-            _para(
+            para(
                 f"All {n_part} participants of this run are simulated operator models "
                 "(cosurg.operators), not people. No result below comes from human "
                 "participants; the paper's results do.",
@@ -226,7 +162,7 @@ def _section_study(inputs: ReportInputs) -> list[str]:
             )
         )
     else:
-        out.append(_para(f"{n_part} real participants.", "banner"))
+        out.append(para(f"{n_part} real participants.", "banner"))
     rows = [
         ("package version", str(s.get("version", "n/a"))),
         ("seed", str(s.get("seed", "n/a"))),
@@ -240,7 +176,7 @@ def _section_study(inputs: ReportInputs) -> list[str]:
     ]  # fmt: skip
     known = {"version", "seed", "n_participants", "n_trials", "wall_time_s", "config", "simulated"}
     rows += [(str(k), str(v)) for k, v in s.items() if k not in known]
-    out.append(_table(("field", "value"), rows))
+    out.append(table(("field", "value"), rows))
     if "config" in s:
         cfg = json.dumps(s["config"], indent=1, sort_keys=True, default=str)
         out.append("<h3>Configuration</h3><pre>" + html.escape(cfg) + "</pre>")
@@ -252,7 +188,7 @@ def _path_figures(inputs: ReportInputs, section: str) -> list[str]:
     for spec in (f for f in PATH_FIGURES if f.section == section):
         for p in sorted(inputs.paths):
             fig = spec.draw(inputs.paths[p])
-            out.append(_img(_png(fig, dpi=spec.dpi), f"{spec.alt}, path {p}"))
+            out.append(img(png_uri(fig, dpi=spec.dpi), f"{spec.alt}, path {p}"))
     return out
 
 
@@ -261,7 +197,7 @@ def _section_learning(inputs: ReportInputs) -> list[str]:
     curves = _path_figures(inputs, "learning")
     if curves:
         out.append(
-            _para(
+            para(
                 "Return of eq. (12) per episode of the sampled estimator (Algorithm 1), "
                 "as in the paper's Fig. 6.",
                 "note",
@@ -271,7 +207,7 @@ def _section_learning(inputs: ReportInputs) -> list[str]:
         out += curves
         out.append("</div>")
     else:
-        out.append(_para("No learning histories in this run."))
+        out.append(para("No learning histories in this run."))
     rows = []
     for p in sorted(inputs.paths):
         lp = inputs.paths[p]
@@ -296,7 +232,7 @@ def _section_learning(inputs: ReportInputs) -> list[str]:
     out.append("<h3>IRL summary</h3>")
     if rows:
         out.append(
-            _table(
+            table(
                 (
                     "path", "estimator", "algorithm", "success rate (200 starts)",
                     "demo match", "reached target", "convergence episode", "wall [s]",
@@ -305,15 +241,15 @@ def _section_learning(inputs: ReportInputs) -> list[str]:
             )
         )  # fmt: skip
     else:
-        out.append(_para("No IRL summaries in this run."))
+        out.append(para("No IRL summaries in this run."))
     return out
 
 
 def _section_paths(inputs: ReportInputs) -> list[str]:
     if not inputs.paths:
-        return [_para("No planned paths in this run.")]
+        return [para("No planned paths in this run.")]
     out = [
-        _para(
+        para(
             "(a) raw cell-centre path of the learned policy and the smoothed path "
             "(convolution + cubic spline); (b) a slice of the potential field (eq. 6-8) "
             "with realignment trajectories started 8 mm off the path.",
@@ -326,37 +262,37 @@ def _section_paths(inputs: ReportInputs) -> list[str]:
         c = inputs.paths[p].curvature
         rows.append((str(p), _num(c.linear_mm), _num(c.cubic_mm), _num(c.conv_cubic_mm)))
     out.append("<h3>Minimum curvature radius [mm]</h3>")
-    out.append(_table(("path", "linear", "cubic spline", "convolution + cubic spline"), rows))
+    out.append(table(("path", "linear", "cubic spline", "convolution + cubic spline"), rows))
     return out
 
 
 def _section_representative(inputs: ReportInputs) -> list[str]:
     rep = inputs.representative
     if rep is None:
-        return [_para("No representative trial in this run.")]
+        return [para("No representative trial in this run.")]
     task = str(rep.task)
     what = (
         f"participant {rep.participant}, {_TASKS.get(task, f'task {task}')}, "
         f"mode {rep.mode}, trial {rep.path}"
     )
     fig = figures.representative_trial(rep)
-    return [_para(what), _img(_png(fig), f"Fig. 7: {what}")]
+    return [para(what), img(png_uri(fig), f"Fig. 7: {what}")]
 
 
 def _section_metrics(
     inputs: ReportInputs, st: Mapping[tuple[str, str], MetricSummary]
 ) -> list[str]:
     if not inputs.trials:
-        return [_para("No trials in this run.")]
+        return [para("No trials in this run.")]
     return [
-        _para(
+        para(
             "Bars: Dunn's multiple comparisons (Bonferroni) after Kruskal-Wallis, shown only "
             "for pairs with p < 0.05; * p < 0.05, ** p < 0.01, *** p < 0.001. Completion "
             "times of trials that never reached the target are left out.",
             "note",
         ),
-        _img(
-            _png(figures.metrics_by_mode(inputs.trials, st, inputs.modes)),
+        img(
+            png_uri(figures.metrics_by_mode(inputs.trials, st, inputs.modes)),
             "Fig. 8: metrics by mode and task",
         ),
     ]
@@ -379,11 +315,11 @@ def _pair_text(pr: PairwiseResult | None, effect: str) -> str:
 
 def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) -> list[str]:
     if not stats:
-        return [_para("No statistics: too few trials.")]
+        return [para("No statistics: too few trials.")]
     modes = inputs.modes
     pairs = list(combinations(modes, 2))
     out = [
-        _para(
+        para(
             "Medians [Q1, Q3] per mode. Kruskal-Wallis across modes over all trials (the "
             "paper's analysis), effect size ε²; Dunn's multiple comparisons with Bonferroni "
             "adjustment, effect size Cliff's δ (> 0: first mode larger). Friedman over "
@@ -419,14 +355,14 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
             )  # fmt: skip
         out.append(f"<h3>{html.escape(_TASKS.get(task, f'Task {task}'))}</h3>")
         out.append(
-            _table(
+            table(
                 ["metric", *(f"{m}: median [IQR]" for m in modes), "Kruskal-Wallis",
                  "p", "ε²", *(f"Dunn {a}–{b}" for a, b in pairs), "note"],
                 rows_kw,
             )
         )  # fmt: skip
         out.append(
-            _table(
+            table(
                 ["metric", "blocks", "Friedman", "p", "Kendall's W",
                  *(f"Wilcoxon {a}–{b}" for a, b in pairs), "note"],
                 rows_fr,
@@ -444,19 +380,19 @@ def _section_statistics(inputs: ReportInputs, stats: Sequence[MetricSummary]) ->
             cells.append(f"{miss} of {len(sel)}")
         rows.append(cells)
     out.append("<h3>Trials that never reached the target (completion time NaN)</h3>")
-    out.append(_table(["task", *modes], rows))
+    out.append(table(["task", *modes], rows))
     return out
 
 
 def _section_prediction(inputs: ReportInputs) -> list[str]:
     if not inputs.trials:
-        return [_para("No trials in this run.")]
+        return [para("No trials in this run.")]
     pe_hand = trial_values(inputs.trials, "prediction_error_hand_mm", task=1)
     pe = trial_values(inputs.trials, "prediction_error_mm", task=1)
     m = inputs.task_setting("shared", "horizon")
     scale = inputs.task_setting("motion_scale")
     out = [
-        _para(
+        para(
             "LMS prediction error, task 1 (no disturbance), all modes: "
             f"{_pm(pe_hand, ' mm')} in the hand frame, before motion scaling (the paper: "
             f"0.86 ± 0.35 mm, of the human inputs to the interface); {_pm(pe, ' mm')} in "
@@ -482,14 +418,14 @@ def _section_prediction(inputs: ReportInputs) -> list[str]:
                 )
             )
     out.append(
-        _table(
+        table(
             ("task", "mode", "prediction error, hand frame [mm]",
              "prediction error, task frame [mm]", "mean α", "time share α > 0.5",
              "rule-set switches"),
             rows,
         )
     )  # fmt: skip
-    out.append(_para("Mean ± SD over trials.", "note"))
+    out.append(para("Mean ± SD over trials.", "note"))
     return out
 
 
@@ -501,7 +437,7 @@ def _section_added_modes(inputs: ReportInputs, stats: Sequence[MetricSummary]) -
     paper = [m for m in inputs.modes if m in DEFAULT_MODES]
     out = [
         "<h3>The added modes against the paper's</h3>",
-        _para(
+        para(
             f"{', '.join(added)} against {', '.join(paper) or 'no paper mode'}: median of "
             "the added mode vs the other's, Dunn's multiple comparisons (Bonferroni) after "
             f"Kruskal-Wallis over all {len(inputs.modes)} modes of this run. better/worse: "
@@ -522,11 +458,11 @@ def _section_added_modes(inputs: ReportInputs, stats: Sequence[MetricSummary]) -
                     c.other,
                     f"{_num(c.median)} vs {_num(c.other_median)}",
                     "n/a" if math.isnan(c.p_adjusted) else f"{_p(c.p_adjusted)} {c.stars}",
-                    _Cell(c.verdict, c.verdict.replace(" ", "-")),
+                    Cell(c.verdict, c.verdict.replace(" ", "-")),
                 )
             )
     out.append(
-        _table(("mode", "task", "metric", "against", "median vs median", "Dunn p", "verdict"),
+        table(("mode", "task", "metric", "against", "median vs median", "Dunn p", "verdict"),
                rows, "findings")
     )  # fmt: skip
     return out
@@ -538,18 +474,18 @@ def _section_findings(findings: Sequence[Finding]) -> list[str]:
         for v in ("reproduced", "not reproduced", "not testable")
     }
     rows = [
-        (f.finding, f.paper, f.this_run, f.criterion, _Cell(f.verdict, f.verdict.replace(" ", "-")))
+        (f.finding, f.paper, f.this_run, f.criterion, Cell(f.verdict, f.verdict.replace(" ", "-")))
         for f in findings
     ]
     return [
-        _para(
+        para(
             f"{counts['reproduced']} reproduced, {counts['not reproduced']} not reproduced, "
             f"{counts['not testable']} not testable. Each row is decided from this run's "
             "numbers by the criterion shown. Comparisons of modes use Kruskal-Wallis with "
             "Dunn's multiple comparisons, as the paper does; the Friedman and Wilcoxon "
             "tables above are the within-subject check."
         ),
-        _table(("finding", "paper", "this run", "criterion", "verdict"), rows, "findings"),
+        table(("finding", "paper", "this run", "criterion", "verdict"), rows, "findings"),
     ]
 
 
@@ -564,9 +500,9 @@ def _section_questionnaire(inputs: ReportInputs) -> list[str]:
             if inputs.study.get("simulated", True)
             else "no answers were recorded in this study."
         )
-        return [_para(f"no questionnaire data: {why}")]
+        return [para(f"no questionnaire data: {why}")]
     out = [
-        _para(
+        para(
             "5-point Likert scale, 5 = strongly agree. "
             + "; ".join(f"{k}: '{v}'" for k, v in LIKERT_STATEMENTS.items())
         )
@@ -578,7 +514,7 @@ def _section_questionnaire(inputs: ReportInputs) -> list[str]:
                 [a.score for a in answers if a.statement == key and a.mode == mode], float
             )
             rows.append((key, mode, _pm(v)))
-    out.append(_table(("statement", "mode", "score, mean ± SD"), rows))
+    out.append(table(("statement", "mode", "score, mean ± SD"), rows))
     return out
 
 
@@ -623,16 +559,13 @@ def build_report(inputs: ReportInputs, out_path: str | os.PathLike[str]) -> Path
         body.append("</section>")
     nav = "".join(f'<li><a href="#{a}">{html.escape(t)}</a></li>' for a, t in SECTIONS)
     version = html.escape(str(inputs.study.get("version", "")))
-    doc = (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        '<meta name="viewport" content="width=device-width, initial-scale=1">'
-        f"<title>cosurg study report</title><style>{_CSS}</style></head><body>"
-        f'<h1>cosurg study report</h1><p class="note">cosurg {version}; shared control '
-        "with learning from demonstration, against the paper's Sec. V.</p>"
+    doc = page(
+        "cosurg study report",
+        f'<p class="note">cosurg {version}; shared control with learning from demonstration, '
+        "against the paper's Sec. V.</p>"
         f"<nav><ol>{nav}</ol></nav>"
         + "".join(body)
-        + f'<p class="note">Report built in {time.perf_counter() - t0:.1f} s.</p>'
-        "</body></html>\n"
+        + f'<p class="note">Report built in {time.perf_counter() - t0:.1f} s.</p>',
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

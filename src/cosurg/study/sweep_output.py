@@ -4,9 +4,7 @@ size), and a self-contained HTML page with a plot per axis."""
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import math
 import os
 from collections.abc import Mapping, Sequence
@@ -17,11 +15,11 @@ import numpy as np
 
 from cosurg import __version__
 from cosurg.study.findings import FINDINGS
+from cosurg.study.html import page, png_uri
 from cosurg.study.sweep_spec import Axis, SweepSpec, fmt_value
 
 __all__ = [
     "aggregate",
-    "page",
     "png",
     "study_table",
     "sweep_html",
@@ -147,28 +145,12 @@ def write_csv(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
 
 # ------------------------------------------------------------------ HTML
 def png(fig: Any) -> str:
-    """A matplotlib figure as an ``<img>`` with a base64 PNG (the page stays one file)."""
+    """A pyplot figure as an ``<img>`` (base64 PNG); the figure is closed."""
     import matplotlib.pyplot as plt
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
+    uri = png_uri(fig, dpi=90, bbox_inches="tight")
     plt.close(fig)
-    data = base64.b64encode(buf.getvalue()).decode("ascii")
-    return f'<img alt="plot" src="data:image/png;base64,{data}">'
-
-
-_CSS = (
-    "body{font-family:sans-serif;max-width:1100px;margin:1em auto;padding:0 1em}"
-    "table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;padding:2px 6px}"
-    "th{background:#eee}td.n{text-align:right}img{max-width:100%}"
-)
-
-
-def page(title: str, body: str) -> str:
-    return (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>{body}</body></html>"
-    )
+    return f'<img alt="plot" src="{uri}">'
 
 
 def _num(x: float, fmt: str = ".2f") -> str:

@@ -224,7 +224,9 @@ def cmd_study(args: argparse.Namespace) -> int:
     modes = parse_modes(args.modes)
     config = StudyConfig(participants=args.participants, seed=args.seed, modes=modes)
     try:
-        res = run_study(config, args.out, resume=args.resume, workers=args.workers)
+        res = run_study(
+            config, args.out, resume=args.resume, workers=args.workers, sweep=args.sweep
+        )
     except StudyTerminated as exc:  # SIGTERM, like Ctrl-C: one line, finished trials kept
         print(f"cosurg: {exc}", file=sys.stderr)
         return 143
@@ -393,6 +395,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M,M,...",
         help="arbitration modes to compare, comma-separated (default none,simple,auto; "
         "e.g. none,simple,auto,learned:policy.npz)",
+    )
+    study.add_argument(
+        "--sweep",
+        metavar="DIR",
+        help="a finished `cosurg sweep` folder, shown in the report's section "
+        "'What it takes to reproduce the paper'",
     )
     study.set_defaults(func=cmd_study)
 

@@ -405,3 +405,73 @@ def test_trial_figures_return_figures() -> None:
     assert inputs.representative is not None
     assert isinstance(figures.representative_trial(inputs.representative), Figure)
     assert isinstance(figures.metrics_by_mode(inputs.trials, {}), Figure)
+
+
+def _write_sweep(d: Path, verdicts: dict[str, list[list[str]]], base_point: int | None) -> None:
+    """A sweep folder as ``cosurg sweep`` writes it: per point, each study's verdicts."""
+    import json
+
+    from cosurg.study.sweep_output import aggregate, write_csv
+
+    n_points = len(next(iter(verdicts.values())))
+    records = [
+        {"point": p, "verdicts": {f: v[p][k] for f, v in verdicts.items()}, "effects": {}}
+        for p in range(n_points)
+        for k in range(len(next(iter(verdicts.values()))[p]))
+    ]
+    d.mkdir()
+    labels = [f"task.shared.horizon={h}" for h in (5, 10, 20)][:n_points]
+    write_csv([r | {"label": labels[r["point"]]} for r in aggregate(records, list(verdicts))],
+              d / "points.csv")  # fmt: skip
+    manifest = {"kind": "sweep", "version": "0.1.0", "seed": 3, "studies": 5,
+                "points": [{"label": s, "config": {}} for s in labels], "spec": "gaps.toml",
+                "base_point": base_point}  # fmt: skip
+    (d / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_reproduce_section_from_a_sweep(tmp_path: Path) -> None:
+    from cosurg.study.sweep_output import load_sweep
+
+    r, n = "reproduced", "not reproduced"
+    _write_sweep(
+        tmp_path / "sw",
+        {
+            "path_error_auto_vs_none": [[r, r, n, n, n], [r] * 5, [r, r, r, r, n]],
+            "faster_simple_than_auto": [[n] * 5, [n] * 5, [n] * 5],
+        },
+        base_point=1,
+    )
+    sw = load_sweep(tmp_path / "sw")
+    assert (sw.studies, sw.seed, sw.base_point, sw.spec) == (5, 3, 1, "gaps.toml")
+    row = sw.fraction(2, "path_error_auto_vs_none")
+    assert row is not None and (row["reproduced"], row["studies"]) == (4, 5)
+    _, doc = parse(build_report(make_inputs(sweep=sw), tmp_path / "r.html"))
+    sec = doc.sections["reproduce"]
+    assert "5 simulated studies each, seed 3" in sec and "the base reading is point 1" in sec
+    # 5/5 and 4/5 are >= 80 %: robust at the base (horizon 10) and at horizon 20, not at 5
+    assert "5/5 studies at the base reading, robust at task.shared.horizon=10; " in sec
+    assert "robust at task.shared.horizon=10; task.shared.horizon=20." in sec
+    assert "0/5 studies at the base reading, reproduced at no reading" in sec
+    assert "2/5 [" in sec and "4/5 [" in sec and "1: task.shared.horizon=10 (base)" in sec
+
+
+def test_reproduce_section_without_a_sweep(report: tuple[str, _Doc]) -> None:
+    _, doc = report
+    assert "No sweep was given" in doc.sections["reproduce"]
+
+
+def test_bad_sweep_folder_is_a_data_error(tmp_path: Path) -> None:
+    from cosurg.cli import main
+    from cosurg.errors import DataError
+    from cosurg.study.sweep_output import load_sweep
+
+    with pytest.raises(DataError, match="manifest.json: not found"):
+        load_sweep(tmp_path)
+    _write_sweep(tmp_path / "sw", {"path_error_auto_vs_none": [["reproduced"]]}, None)
+    p = tmp_path / "sw" / "points.csv"
+    p.write_text(p.read_text().replace(",1,1,", ",1,x,", 1))
+    with pytest.raises(DataError, match=r"points.csv, line 2"):
+        load_sweep(tmp_path / "sw")
+    # cosurg study checks the folder before any work: one line, exit 2, no study folder
+    assert main(["study", "--out", str(tmp_path / "o"), "--sweep", str(tmp_path / "none")]) == 2
+    assert not (tmp_path / "o" / "study.db").exists()

@@ -18,11 +18,12 @@ import pytest
 
 from cosurg.cli import main
 from cosurg.lfd import IRLConfig
+from cosurg.study.findings import FINDINGS
 from cosurg.study.paths import learn_paths
 from cosurg.study.protocol import StudyConfig
 from cosurg.study.summary import StudyTask, run_summary_study
 from cosurg.study.sweep import study_seed
-from cosurg.study.sweep_output import aggregate, sweep_html, wilson
+from cosurg.study.sweep_output import aggregate, load_sweep, sweep_html, wilson
 from cosurg.study.sweep_spec import load_spec
 
 BASE = """
@@ -150,6 +151,9 @@ def test_sweep_outputs_seeds_and_resume(tmp_path: Path, cache: Path) -> None:
     assert len(table) == 4 and {"verdict.path_error_auto_vs_none", "label"} <= set(table[0])
     html = (out / "summary.html").read_text()
     assert "data:image/png;base64," in html and "simple_alpha" in html
+    sw = load_sweep(out)  # as the study report reads it back
+    assert sw.base_point == 1 and sw.studies == 2  # alpha 0.5 is the base's own value
+    assert len(sw.rows) == 2 * len(FINDINGS) and sw.labels[0].endswith("alpha=0.2")
 
     # one study recomputed alone equals the stored one
     s = load_spec(spec)

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from cosurg.study.paths import LearnedPath
     from cosurg.study.protocol import StudyConfig
     from cosurg.study.store import StudyStore
+    from cosurg.study.sweep_output import SweepResult
 
 __all__ = ["REPORT_METRICS", "ReportInputs", "Representative", "compute_stats", "report_modes"]
 
@@ -129,6 +130,8 @@ class ReportInputs:
         modes: the labels of the modes compared, in table order; when empty, the
             paper's three followed by any other mode of ``trials`` in order of first
             appearance (:func:`report_modes`).
+        sweep: a finished sweep (:func:`~cosurg.study.sweep_output.load_sweep`) for the
+            section "What it takes to reproduce the paper", or None.
     """
 
     study: Mapping[str, Any]
@@ -138,6 +141,7 @@ class ReportInputs:
     questionnaire: Sequence[LikertAnswer | Mapping[str, Any]]
     stats: tuple[MetricSummary, ...] = ()
     modes: tuple[str, ...] = ()
+    sweep: SweepResult | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "modes", tuple(self.modes) or report_modes(self.trials))
@@ -149,6 +153,7 @@ class ReportInputs:
         config: StudyConfig,
         paths: Mapping[int, LearnedPath],
         wall_s: float,
+        sweep: SweepResult | None = None,
     ) -> ReportInputs:
         """The report inputs of a study: its done trials, statistics and paths.
 
@@ -157,6 +162,7 @@ class ReportInputs:
             config: the study's configuration.
             paths: the learned paths of the study (:func:`cosurg.study.paths.learn_paths`).
             wall_s: wall time of the run [s].
+            sweep: a finished sweep for the section on reproducing the paper.
         """
         trials = store.trials(status="done")
         modes = config.mode_labels
@@ -181,6 +187,7 @@ class ReportInputs:
             questionnaire=store.answers(),
             stats=compute_stats(trials, modes),
             modes=modes,
+            sweep=sweep,
         )
 
     def numbers(self, stats: Sequence[MetricSummary] | None = None) -> StudyNumbers:

@@ -6,10 +6,11 @@ URIs, no scripts, fonts or links outside the file. It contains the study header,
 the IRL learning curves and summary (Fig. 6), the planned paths (Fig. 2), the
 representative auto trial (Fig. 7), the box plots of the three metrics (Fig. 8),
 the statistics tables, the LMS prediction error and alpha statistics, the table
-"the paper's findings against this run" (:mod:`cosurg.study.findings`) and the
-questionnaire. A study with modes beyond the paper's three (``StudyConfig.modes``,
-e.g. ``learned:policy``) has them in every figure and table that compares modes, and
-a table of each added mode against the paper's modes.
+"the paper's findings against this run" (:mod:`cosurg.study.findings`), what a sweep
+found about reproducing them (``ReportInputs.sweep``) and the questionnaire. A study
+with modes beyond the paper's three (``StudyConfig.modes``, e.g. ``learned:policy``)
+has them in every figure and table that compares modes, and a table of each added
+mode against the paper's modes.
 
 Nothing is invented: every number comes from the inputs, every finding is decided
 from this run's numbers by the criterion printed beside it, and a finding whose
@@ -38,6 +39,7 @@ from numpy.typing import NDArray
 
 from cosurg.study import figures
 from cosurg.study.findings import (
+    FINDINGS,
     SIGNIFICANCE,
     Finding,
     as_float,
@@ -52,6 +54,7 @@ from cosurg.study.html import Cell, img, page, para, png_uri, table
 from cosurg.study.inputs import REPORT_METRICS, ReportInputs, Representative, compute_stats
 from cosurg.study.protocol import LIKERT_STATEMENTS, LikertAnswer
 from cosurg.study.stats import DEFAULT_MODES, MetricSummary, PairwiseResult
+from cosurg.study.sweep_output import ROBUST
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -88,6 +91,7 @@ SECTIONS: tuple[tuple[str, str], ...] = (
     ("statistics", "Statistics"),
     ("prediction", "LMS prediction error and dominance factor"),
     ("findings", "The paper's findings against this run"),
+    ("reproduce", "What it takes to reproduce the paper"),
     ("questionnaire", "Questionnaire"),
 )
 """(anchor, heading) of every section, in order."""
@@ -489,6 +493,73 @@ def _section_findings(findings: Sequence[Finding]) -> list[str]:
     ]
 
 
+def _section_reproduce(inputs: ReportInputs) -> list[str]:
+    """Which readings of what the paper leaves open reproduce which findings (a sweep)."""
+    sw = inputs.sweep
+    if sw is None:
+        return [
+            para(
+                "No sweep was given for this report. `cosurg sweep sweeps/paper_gaps.toml "
+                "--out DIR` runs K simulated studies at each reading the paper leaves open "
+                "(reference path, direction error, horizon, control period, operator noise, "
+                "the alphas of simple and auto); `cosurg study --sweep DIR` then shows here "
+                "which readings reproduce which findings, and how robustly."
+            )
+        ]
+    names = list(dict.fromkeys(str(r["finding"]) for r in sw.rows))
+    spec = {f.name: f for f in FINDINGS}
+    version = str(inputs.study.get("version", sw.version))
+    other = "" if sw.version == version else f" (this study: {version})"
+    base = "" if sw.base_point is None else f"; the base reading is point {sw.base_point}"
+    out = [
+        para(
+            f"From the sweep in {sw.path} ({sw.spec or 'spec'}: {len(sw.labels)} readings, "
+            f"{sw.studies} simulated studies each, seed {sw.seed}, cosurg {sw.version}{other}"
+            f"{base}). Each study draws new participants and runs the whole protocol; its "
+            "findings are decided as in the table above. A cell is the number of studies "
+            "that reproduce the finding, with the Wilson 95 % CI of the fraction; "
+            f"robust: at least {ROBUST:.0%} of the studies. No default of cosurg was "
+            "changed to make a finding appear."
+        )
+    ]
+    items = []
+    for n in names:
+        rows = {p: sw.fraction(p, n) for p in sw.labels}
+        robust = [sw.labels[p] for p, r in rows.items() if r and r["fraction"] >= ROBUST]
+        some = [sw.labels[p] for p, r in rows.items() if r and 0 < r["fraction"] < ROBUST]
+        at_base = rows.get(sw.base_point) if sw.base_point is not None else None
+        said = [] if at_base is None else [
+            f"{at_base['reproduced']}/{at_base['studies']} studies at the base reading"
+        ]  # fmt: skip
+        if robust:
+            said.append("robust at " + "; ".join(robust))
+        elif some:
+            said.append("never robust; sometimes at " + "; ".join(some))
+        else:
+            said.append("reproduced at no reading")
+        text = spec[n].finding if n in spec else n
+        items.append(
+            f"<li><b>{html.escape(n)}</b> ({html.escape(text)}): "
+            f"{html.escape(', '.join(said))}.</li>"
+        )
+    out.append("<ul>" + "".join(items) + "</ul>")
+    body = []
+    for p, label in sw.labels.items():
+        cells: list[str | Cell] = [f"{p}: {label}" + (" (base)" if p == sw.base_point else "")]
+        for n in names:
+            r = sw.fraction(p, n)
+            if r is None:
+                cells.append("")
+                continue
+            robust_here = r["fraction"] >= ROBUST
+            cls = "reproduced" if robust_here else "not-reproduced" if not r["reproduced"] else ""
+            ci = f"[{r['fraction_lo']:.2f}, {r['fraction_hi']:.2f}]"
+            cells.append(Cell(f"{r['reproduced']}/{r['studies']} {ci}", cls))
+        body.append(cells)
+    out.append(table(("reading", *names), body, "reproduce"))
+    return out
+
+
 def _section_questionnaire(inputs: ReportInputs) -> list[str]:
     answers = [
         a if isinstance(a, LikertAnswer) else LikertAnswer(**a) for a in inputs.questionnaire
@@ -550,6 +621,7 @@ def build_report(inputs: ReportInputs, out_path: str | os.PathLike[str]) -> Path
             _section_findings(evaluate_findings(inputs.numbers(stats)))
             + _section_added_modes(inputs, stats)
         ),
+        "reproduce": lambda: _section_reproduce(inputs),
         "questionnaire": lambda: _section_questionnaire(inputs),
     }
     body = []

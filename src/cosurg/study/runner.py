@@ -44,7 +44,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,6 +56,9 @@ from cosurg.study.outcome import trial_outcome
 from cosurg.study.paths import LearnedPath, learn_paths, missing_paths
 from cosurg.study.protocol import MODES, StudyConfig, TrialPlan, design
 from cosurg.study.store import DESIGN_COLUMNS, StudyStore
+
+if TYPE_CHECKING:
+    from cosurg.study.sweep_output import SweepResult
 
 __all__ = [
     "DB_NAME",
@@ -291,6 +294,7 @@ def run_study(
     *,
     workers: int = 2,
     report: bool = True,
+    sweep: str | Path | None = None,
 ) -> StudyResult:
     """Run (or resume) a study and write its database and report.
 
@@ -303,6 +307,8 @@ def run_study(
         workers: worker processes for the IRL runs and the trials (1: in-process). It
             does not change any result.
         report: write ``report.html`` at the end.
+        sweep: a finished ``cosurg sweep`` folder, shown in the report's section "What it
+            takes to reproduce the paper" (read and checked before any work).
 
     Returns:
         The paths written and what was run.
@@ -312,7 +318,8 @@ def run_study(
             study and ``resume`` is False; or the database there is not a readable
             study of this schema.
         ConfigError: ``workers`` < 1, or on resume, the stored configuration differs.
-        DataError: a learned deep policy does not reach its target.
+        DataError: a learned deep policy does not reach its target, or ``sweep`` is not
+            a finished sweep.
         KeyboardInterrupt: Ctrl-C, or :class:`StudyTerminated` on SIGTERM; the trials
             committed so far stay, the workers are stopped.
     """
@@ -328,6 +335,11 @@ def run_study(
     db_path = out / DB_NAME
     wanted = json.loads(json.dumps(config.to_dict()))
     plans = design(config)
+    swept = None
+    if sweep is not None:
+        from cosurg.study.sweep_output import load_sweep
+
+        swept = load_sweep(sweep)
     with _sigterm_as_interrupt(), FolderLock(out):
         exists = db_path.exists()
         if exists and not resume:
@@ -378,7 +390,7 @@ def run_study(
                 store.finish(wall_s)
                 report_path = None
                 if report:
-                    report_path = _write_report(store, config, learned, out, wall_s)
+                    report_path = _write_report(store, config, learned, out, wall_s, swept)
     return StudyResult(db_path, report_path, len(plans), len(pending), time.perf_counter() - t0)
 
 
@@ -415,9 +427,10 @@ def _write_report(
     learned: Mapping[int, LearnedPath],
     out: Path,
     wall_s: float,
+    sweep: SweepResult | None,
 ) -> Path:
     """``report.html`` of a finished study."""
     from cosurg.study.report import ReportInputs, build_report
 
-    inputs = ReportInputs.from_store(store, config, learned, wall_s)
+    inputs = ReportInputs.from_store(store, config, learned, wall_s, sweep)
     return build_report(inputs, out / REPORT_NAME)

@@ -44,7 +44,7 @@ from cosurg.study.sweep_output import (
     write_csv,
     write_table,
 )
-from cosurg.study.sweep_spec import Point, SweepSpec, fmt_value, get_field
+from cosurg.study.sweep_spec import Point, SweepSpec, fmt_value, get_field, load_base
 
 __all__ = ["run_studies", "run_sweep", "study_seed"]
 
@@ -270,9 +270,12 @@ def run_sweep(
     t0 = time.perf_counter()
     o = Path(out)
     o.mkdir(parents=True, exist_ok=True)
+    base = load_base(spec.path).to_dict()
+    base_point = next((pt.index for pt in spec.points if pt.setup.to_dict() == base), None)
     records = run_studies(
         o, "sweep", spec.points, spec.studies, spec.seed, executor=executor, workers=workers,
         address=address, resume=resume, progress=progress,
+        extra={"spec": spec.path.name, "base_point": base_point},
     )  # fmt: skip
     names = [f.name for f in FINDINGS]
     fields = list(dict.fromkeys(f for a in spec.axes for f in a.fields))

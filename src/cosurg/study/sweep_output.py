@@ -8,18 +8,23 @@ import html
 import math
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cosurg import __version__
+from cosurg.errors import DataError
 from cosurg.study.findings import FINDINGS
 from cosurg.study.html import page, png_uri
 from cosurg.study.sweep_spec import Axis, SweepSpec, fmt_value
 
 __all__ = [
+    "ROBUST",
+    "SweepResult",
     "aggregate",
+    "load_sweep",
     "png",
     "study_table",
     "sweep_html",
@@ -270,3 +275,89 @@ def sweep_html(
             body.append(f"<tr><td>{label} (point {p})</td>{''.join(cells)}</tr>")
         parts.append(f"<table><tr><th>value</th>{head}</tr>{''.join(body)}</table>")
     return page("cosurg sweep: what it takes to reproduce the paper", "".join(parts))
+
+
+# ------------------------------------------------------------------ reading a sweep back
+ROBUST = 0.8
+"""A finding is reproduced *robustly* at a reading when at least this fraction of the
+studies reproduce it (the conventional power of 0.8, as ``cosurg power`` uses)."""
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """A finished sweep, read back from its folder for the study report.
+
+    Attributes:
+        path: the sweep's folder.
+        spec: the spec's file name; version: cosurg's version that ran it.
+        seed, studies: the sweep's seed and K studies per point.
+        labels: point index -> its label (the fields it changes from the base).
+        base_point: the index of the point that is the spec's base, or None.
+        rows: ``points.csv``: per point and finding, ``studies``, ``reproduced``,
+            ``fraction`` [0, 1] with ``fraction_lo``/``fraction_hi`` (Wilson 95 %).
+    """
+
+    path: Path
+    spec: str
+    version: str
+    seed: int
+    studies: int
+    labels: Mapping[int, str]
+    base_point: int | None
+    rows: tuple[Mapping[str, Any], ...]
+
+    def fraction(self, point: int, finding: str) -> Mapping[str, Any] | None:
+        """The ``points.csv`` row of one point and finding, or None."""
+        for r in self.rows:
+            if r["point"] == point and r["finding"] == finding:
+                return r
+        return None
+
+
+def load_sweep(path: str | os.PathLike[str]) -> SweepResult:
+    """Read a finished sweep's ``manifest.json`` and ``points.csv``.
+
+    Raises:
+        DataError: the folder, a file or a column is missing or malformed (named).
+    """
+    import csv
+    import json
+
+    d = Path(path)
+    mpath, ppath = d / "manifest.json", d / "points.csv"
+    for need in (mpath, ppath):
+        if not need.is_file():
+            raise DataError(f"{need}: not found; expected a finished `cosurg sweep` folder")
+    try:
+        man = json.loads(mpath.read_text())
+        labels = {i: str(p["label"]) for i, p in enumerate(man["points"])}
+        seed, studies, version = int(man["seed"]), int(man["studies"]), str(man["version"])
+        spec, base = str(man.get("spec", "")), man.get("base_point")
+        if man.get("kind") != "sweep":
+            raise ValueError(f"kind {man.get('kind')!r}, expected 'sweep'")
+    except (ValueError, KeyError, TypeError) as exc:
+        raise DataError(f"{mpath}: not a sweep manifest ({exc})") from exc
+    rows = []
+    try:
+        with ppath.open(newline="") as f:
+            for i, r in enumerate(csv.DictReader(f), start=2):
+                where = f"{ppath}, line {i}"
+                try:
+                    point, k, n = int(r["point"]), int(r["reproduced"]), int(r["studies"])
+                    lo, hi = float(r["fraction_lo"]), float(r["fraction_hi"])
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise DataError(f"{where}: {exc}; expected point, finding, studies, "
+                                    "reproduced, fraction_lo, fraction_hi") from exc  # fmt: skip
+                if point not in labels or not 0 <= k <= n or n < 1:
+                    raise DataError(
+                        f"{where}: point {point}, {k} of {n} studies; not in the manifest"
+                    )
+                rows.append({"point": point, "finding": str(r["finding"]), "studies": n,
+                             "reproduced": k, "fraction": k / n, "fraction_lo": lo,
+                             "fraction_hi": hi})  # fmt: skip
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{ppath}: not UTF-8 text ({exc})") from exc
+    if not rows:
+        raise DataError(f"{ppath}: no rows; expected one per point and finding")
+    return SweepResult(d, spec, version, seed, studies, labels,
+                       None if base is None else int(base), tuple(rows))  # fmt: skip

@@ -170,7 +170,13 @@ def test_sweep_outputs_seeds_and_resume(tmp_path: Path, cache: Path) -> None:
     assert main([*argv, "--resume"]) == 0
     assert _records(out) == recs
     assert (out / "studies" / "p0000-s0000.json").stat().st_mtime_ns == before  # not rerun
-    assert main([*argv, "--resume", "--studies", "3"]) == 2  # another sweep
+    # a larger K on resume adds studies and reruns none; another seed is another sweep
+    assert main([*argv, "--resume", "--studies", "3"]) == 0
+    more = _records(out)
+    assert sorted(set(more) - set(recs)) == ["p0000-s0002", "p0001-s0002"]
+    assert all(more[k] == recs[k] for k in recs)
+    assert json.loads((out / "manifest.json").read_text())["studies"] == 3
+    assert main([*argv, "--resume", "--seed", "1"]) == 2
 
 
 @pytest.mark.slow

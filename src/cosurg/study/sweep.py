@@ -10,7 +10,8 @@ The spec (TOML of dotted configuration paths) is read and checked by
 are learned once per point's IRL settings with the sweep seed (cached by input hash
 in ``OUT/cache``). Each finished study is written atomically to
 ``OUT/studies/pPPPP-sKKKK.json``; ``--resume`` runs only the missing ones, after
-checking that ``OUT/manifest.json`` (points, seeds, version) is the same.
+checking that ``OUT/manifest.json`` (points, seed, version) is the same; ``--studies``
+may change (a larger K adds studies, a smaller one uses the first K).
 
 **Outputs.** ``OUT/studies.parquet`` (``.csv`` without pyarrow): one row per study,
 its per-study metrics, each finding's verdict and effect size; ``OUT/points.csv``:
@@ -159,7 +160,8 @@ def run_studies(
         studies: K per point.
         seed: the seed of every study seed (:func:`study_seed`) and of the IRL.
         executor, workers, address: where the studies run (:mod:`cosurg.study.executor`).
-        resume: run only the studies not yet in ``out/studies``.
+        resume: run only the studies not yet in ``out/studies`` (K may differ from the
+            stored run's: more studies are added, fewer use the first K).
         progress: a progress bar on stderr.
         findings: the findings to decide.
         extra: more manifest entries that a resume must match.
@@ -196,12 +198,15 @@ def run_studies(
                 )
             stored = json.loads(mpath.read_text())
             diff = sorted(
-                k for k in set(stored) | set(manifest) if stored.get(k) != manifest.get(k)
+                k
+                for k in set(stored) | set(manifest)
+                if k not in ("studies", "spec") and stored.get(k) != manifest.get(k)
             )
             if diff:
                 raise ConfigError(f"{mpath}: cannot resume, it differs in {', '.join(diff)}")
-        else:
-            write_atomic(mpath, json.dumps(manifest, indent=1))
+        # K may change on resume: study k's seed does not depend on K, so the stored
+        # studies stay valid; a larger K runs the new ones, a smaller one uses the first K.
+        write_atomic(mpath, json.dumps(manifest, indent=1))
         sdir = out / STUDIES_DIR
         sdir.mkdir(exist_ok=True)
         todo = [

@@ -413,7 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=cmd_sweep)
 
     power = sub.add_parser("power", help="power of each finding against the participants N")
-    power.add_argument("--participants", required=True, metavar="A..B", help="e.g. 3..20")
+    power.add_argument(
+        "--participants", required=True, metavar="A..B", help="e.g. 3..20, 4..20:4 or 5,10,20"
+    )
     power.add_argument("--studies", type=int, default=200, metavar="K", help="per N (200)")
     power.add_argument("--out", required=True, metavar="DIR")
     power.add_argument("--seed", type=int, default=0)

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from cosurg.cli import main
+from cosurg.errors import ConfigError
 from cosurg.lfd import IRLConfig
 from cosurg.study.paths import learn_paths
 from cosurg.study.power import DEFAULT_FINDINGS, parse_range
@@ -53,6 +54,11 @@ def test_bad_input_fails_in_one_line_before_any_work(
 def test_parse_range() -> None:
     assert parse_range("3..6") == (3, 4, 5, 6)
     assert parse_range("4") == (4,)
+    assert parse_range("4..20:4") == (4, 8, 12, 16, 20) and parse_range("3..8:4") == (3, 7)
+    assert parse_range("10, 5,5..6") == (5, 6, 10)
+    for bad in ("10..3", "0..3", "3..9:0", "3-9", "", "5,,6"):
+        with pytest.raises(ConfigError, match="--participants"):
+            parse_range(bad)
     assert "lms_prediction_error" in DEFAULT_FINDINGS and "irl_convergence" not in DEFAULT_FINDINGS
 
 

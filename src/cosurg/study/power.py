@@ -41,19 +41,29 @@ DEFAULT_FINDINGS: tuple[str, ...] = tuple(
 
 
 def parse_range(text: str) -> tuple[int, ...]:
-    """``"3..20"`` -> 3, 4, ..., 20; ``"5"`` -> (5,).
+    """The participant counts N: ``"3..20"`` -> 3, 4, ..., 20; ``"4..20:4"`` -> 4, 8, ...,
+    20 (a step); ``"5,10,20"``; ``"5"``. Sorted, each once.
 
     Raises:
-        ConfigError: not ``A..B`` with integers 1 <= A <= B (e.g. ``10..3``).
+        ConfigError: not of these forms with integers 1 <= A <= B and step >= 1
+            (e.g. ``10..3``).
     """
-    m = re.fullmatch(r"\s*(\d+)\s*(?:\.\.\s*(\d+)\s*)?", text)
-    if m is None:
-        raise ConfigError(f"--participants: {text!r}; expected A..B (e.g. 3..20) or N")
-    lo = int(m.group(1))
-    hi = int(m.group(2)) if m.group(2) is not None else lo
-    if lo < 1 or hi < lo:
-        raise ConfigError(f"--participants: {text!r}; expected A..B with 1 <= A <= B")
-    return tuple(range(lo, hi + 1))
+    out: set[int] = set()
+    for part in text.split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:\.\.\s*(\d+)\s*(?::\s*(\d+)\s*)?)?", part)
+        if m is None:
+            raise ConfigError(
+                f"--participants: {text!r}; expected A..B, A..B:STEP, N,N,... or N (e.g. 3..20)"
+            )
+        lo = int(m.group(1))
+        hi = int(m.group(2)) if m.group(2) is not None else lo
+        step = int(m.group(3)) if m.group(3) is not None else 1
+        if lo < 1 or hi < lo or step < 1:
+            raise ConfigError(
+                f"--participants: {text!r}; expected A..B with 1 <= A <= B and a step >= 1"
+            )
+        out.update(range(lo, hi + 1, step))
+    return tuple(sorted(out))
 
 
 def _findings(names: Sequence[str] | None) -> tuple[FindingSpec, ...]:

@@ -11,7 +11,19 @@ import numpy as np
 import pytest
 
 from cosurg.demos import load_bundled
-from cosurg.demos.shapes import FAMILIES, approach, family, helix, ratio, spiral, uturn
+from cosurg.demos.shapes import (
+    FAMILIES,
+    MIN_GAP_MM,
+    approach,
+    family,
+    helix,
+    joint,
+    random_curve,
+    ratio,
+    spiral,
+    uturn,
+    zigzag,
+)
 from cosurg.errors import ConfigError, DataError
 from cosurg.lfd import (
     GridMDP,
@@ -171,3 +183,64 @@ def test_the_paper_rows_do_not_move(n):
     np.testing.assert_array_equal(new.q, old.q)
     np.testing.assert_array_equal(new.history.returns, old.history.returns)
     assert IRLConfig().step_size == 0.1 and IRLConfig(estimator="sampled").step_size == 0.05
+
+
+def _check_joint(demos, algo, seed, config=None):
+    done = learn_joint([d.positions for d in demos], algo, config, seed=seed)
+    return [(round(s.demo_match, 2), s.reached_target) for s in done.per_demo]
+
+
+def test_joint_family_meets_the_demonstration_at_a_junction():
+    h = helix(1.0)
+    demos = joint(h, 3, seed=4)
+    assert len({tuple(d.start) for d in demos}) == 3
+    for d in demos[1:]:
+        np.testing.assert_allclose(d.target, h.target)
+        assert 10.0 <= np.linalg.norm(d.start - h.start) <= 25.0
+        # a line up to where it joins the helix, then the helix; the line keeps
+        # clear of the helix but for the 45-degree cone about its join (to the
+        # 1 mm sampling that the generator checks at)
+        q = d.positions[::5]
+        off = np.linalg.norm(q[:, None] - h.positions[None], axis=-1).min(1)
+        k = int(np.flatnonzero(off < 0.1)[0])
+        assert np.all(off[k:] < 0.1)
+        t = np.linalg.norm(q[:k] - q[k], axis=1)
+        assert np.all(off[:k] >= np.minimum(MIN_GAP_MM, 0.7 * t) - 0.5)
+
+
+@pytest.mark.parametrize("case", ["issue", "uturn40"])
+def test_deep_joint_learning_reproduces_each_start(case):
+    # Both ended with one demonstration cut (match 0.12 and 0.09): its cells were
+    # dragged to g = -1 by the shared layers, where the tanh passed them no gradient
+    # (see cosurg.lfd.irl, "Deep IRL at the tanh's bound").
+    if case == "issue":  # a 25 mm U-turn and an approach from 15 mm away, seed 0
+        u = uturn(25.0)
+        demos, seed = [u, approach(u, u.start + [15.0, 0.0, 0.0], 20.0)], 0
+    else:
+        demos, seed = joint(uturn(40.0), 2, seed=2), 1
+    for m, reached in _check_joint(demos, "deep", seed):
+        assert reached and m >= 0.95
+
+
+JOINT = [
+    (uturn(25.0), 2), (uturn(40.0), 3), (helix(1.0), 2), (helix(2.0), 3),
+    (spiral(1.5), 2), (zigzag(3), 3), (random_curve(3.0, seed=2), 2),
+    (random_curve(6.0, seed=5), 3),
+]  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["deep", "linear"])
+def test_generated_joint_families_over_seeds(algo):
+    # 2-3 demonstrations from different starts per route, a different family and
+    # net seed each: every greedy path from its own start follows its own route.
+    bad = []
+    for k, (base, n) in enumerate(JOINT):
+        per = _check_joint(joint(base, n, seed=50 + k), algo, seed=k % 3)
+        if not all(r and m >= 0.95 for m, r in per):
+            bad.append((base.name, n, per))
+    assert not bad
+    if algo == "deep":  # without the inward slope (the exact gradient), it fails
+        cfg = IRLConfig(inward_slope=False)
+        per = _check_joint(joint(uturn(40.0), 2, seed=2), "deep", 1, cfg)
+        assert min(m for m, _ in per) < 0.5

@@ -152,6 +152,42 @@ def approach(demo: Demonstration, start_mm: ArrayLike, join_mm: float) -> Demons
     return _demo(np.vstack([line, p[k + 1 :]]), f"{demo.name} from {np.round(start, 1).tolist()}")
 
 
+def joint(
+    demo: Demonstration, n_demos: int = 3, seed: int = 0, n_tries: int = 2000
+) -> list[Demonstration]:
+    """``demo`` and ``n_demos - 1`` :func:`approach` es of the same task from other starts.
+
+    Each start lies 10-25 mm from ``demo``'s start in a random (seeded) direction,
+    5 mm inside the workspace, and joins ``demo`` 10-30 mm along it. Its straight
+    line keeps ``MIN_GAP_MM`` from ``demo`` and the other lines, except in a cone of
+    45 degrees about its join point (a point ``t`` mm from the join keeps at least
+    ``0.7 t``): the routes meet at a junction, they do not run one cell apart (see
+    :mod:`cosurg.lfd.irl`, failure mode 3). For ``cosurg learn --joint``.
+    """
+    rng = np.random.default_rng(seed)
+    p = demo.positions
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+    lo, hi = np.array([5.0, 5.0, 5.0]), np.array([95.0, 95.0, 65.0])
+    out, route = [demo], p[::10]
+    for _ in range(n_tries):
+        if len(out) == n_demos:
+            return out
+        v = rng.normal(size=3)
+        start = demo.start + rng.uniform(10.0, 25.0) * v / np.linalg.norm(v)
+        join = float(rng.uniform(10.0, 30.0))
+        if np.any(start < lo) or np.any(start > hi):
+            continue
+        end = p[int(np.searchsorted(s, join))]
+        line = np.linspace(start, end, 60)
+        t = np.linalg.norm(line - end, axis=1)
+        gap = np.linalg.norm(line[:, None] - route[None], axis=-1).min(axis=1)
+        if np.any(gap < np.minimum(MIN_GAP_MM, 0.7 * t)):
+            continue
+        out.append(approach(demo, start, join))
+        route = np.vstack([route, line])
+    raise ValueError(f"no {n_demos} starts for {demo.name} in {n_tries} tries (seed {seed})")
+
+
 def family(name: str) -> dict[str, Demonstration]:
     """The generated demonstrations of one family, with rising length ratios."""
     if name == "helix":

@@ -350,12 +350,12 @@ def net_forward(
 
 @_jit
 def net_backward(
-    w1: F32Array, b1: F32Array, w2: F32Array, b2: F32Array, w3: F32Array, g: F32Array,
-    dg: F32Array, d_w1: F32Array, d_b1: F32Array, d_w2: F32Array, d_b2: F32Array,
+    w1: F32Array, b1: F32Array, w2: F32Array, b2: F32Array, w3: F32Array,
+    dz: F32Array, d_w1: F32Array, d_b1: F32Array, d_w2: F32Array, d_b2: F32Array,
     d_w3: F32Array, d_b3: F32Array,
 ) -> None:  # fmt: skip
-    """Gradient of ``sum(dg * g)`` into the ``d_*`` arrays (overwritten); ``g`` from
-    :func:`net_forward` with the same parameters."""
+    """Back-propagate ``dz`` (S,), the gradient on the output layer's pre-activation
+    (before the tanh), into the ``d_*`` arrays (overwritten)."""
     n_s, h1 = w1.shape
     h2 = w2.shape[1]
     # float64 accumulators: the sums run over every state
@@ -370,8 +370,7 @@ def net_backward(
     zero = np.zeros(1, w1.dtype)[0]
     for s in range(n_s):
         _hidden(w1, b1, w2, b2, s, a1, a2)
-        gs = g[s]
-        dz3 = dg[s] * (1 - gs * gs)
+        dz3 = dz[s]
         acc_b3 += dz3
         for j in range(h2):
             acc_w3[j] += dz3 * a2[j]

@@ -135,6 +135,8 @@ class IRLConfig:
         stop_match: see ``patience``.
         project_length: deep, ``exact``: take the path-length component (the mean)
             out of the reward gradient (see the module docstring); linear never does.
+        inward_slope: deep, ``exact``: a gradient that pushes a reward back from the
+            tanh's bound passes the tanh with slope 1 (see the module docstring).
         step_margin: margin of the step cost [nats], see the module docstring.
         gamma: discount of the soft value iteration (``exact``).
         rollout_steps: step limit of greedy rollouts [moves].
@@ -152,6 +154,7 @@ class IRLConfig:
     patience: int = 5
     stop_match: float = 0.95
     project_length: bool = True
+    inward_slope: bool = True
     step_margin: float = 1.0
     gamma: float = 1.0
     rollout_steps: int = 200
@@ -202,6 +205,7 @@ class IRLConfig:
             learning_rate=0.05,
             patience=0,
             project_length=False,
+            inward_slope=False,
         )
         return replace(base, **changes)  # type: ignore[arg-type]
 
@@ -265,17 +269,25 @@ class _LinearReward(_RewardModel):
 
 
 class _NetReward(_RewardModel):
-    def __init__(self, n_states: int, lr: float, weight_decay: float, rng: np.random.Generator):
+    def __init__(
+        self,
+        n_states: int,
+        lr: float,
+        weight_decay: float,
+        rng: np.random.Generator,
+        inward: bool = False,
+    ):
         self.params = reward_net.init_params(n_states, rng)
         self.opt = reward_net.Adam(self.params, lr)
         self.wd = weight_decay
+        self.inward = inward
         self._g, self._cache = reward_net.forward(self.params)
 
     def values(self) -> NDArray[np.float32]:
         return self._g
 
     def ascend(self, d_g: NDArray[np.float32]) -> float:
-        grads = reward_net.backward(self.params, self._cache, d_g)
+        grads = reward_net.backward(self.params, self._cache, d_g, inward=self.inward)
         for k in grads:
             grads[k] = grads[k] - self.wd * self.params[k]
         self.opt.ascend(self.params, grads)
@@ -352,6 +364,7 @@ class _MaxEntBase:
             d0 = np.bincount(starts, minlength=mdp.n_states) / len(starts)
             q: NDArray[np.floating] = np.zeros((mdp.n_states, mdp.n_actions))
             same, last = 0, None
+            best: tuple[tuple[float, float], NDArray[np.float32]] | None = None
             for it in range(1, cfg.iterations + 1):
                 checked = model.values().copy()
                 q, mu = exact.step(mdp_reward(checked), d0)
@@ -368,6 +381,8 @@ class _MaxEntBase:
                 # stayed the same, reached the target and matched the demonstrations
                 # for `patience` updates in a row.
                 fit = rows[-1][5] > 0 and rows[-1][4] >= cfg.stop_match
+                if best is None or (rows[-1][5], rows[-1][4]) >= best[0]:
+                    best = ((rows[-1][5], rows[-1][4]), checked)
                 same = same + 1 if fit and paths == last else (1 if fit else 0)
                 last = [list(p) for p in paths]
                 if cfg.patience and same >= cfg.patience:
@@ -378,6 +393,11 @@ class _MaxEntBase:
                     if progress:
                         progress(cfg.iterations, cfg.iterations)
                     break
+            else:
+                if cfg.patience and best is not None:
+                    # No early stop: return the checked reward whose greedy paths were
+                    # best (all reached, then the worst match; the latest of equals).
+                    kept = best[1]
             q = exact.final(mdp_reward(kept))
         else:
             learner = QLearner(mdp, target, cfg.qlearning, rng, cost)
@@ -555,7 +575,9 @@ class DeepMaxEntIRL(_MaxEntBase):
     projects_length = True
 
     def _model(self, rng: np.random.Generator) -> _RewardModel:
-        return _NetReward(self.mdp.n_states, self.config.step_size, self.config.weight_decay, rng)
+        cfg = self.config
+        inward = cfg.inward_slope and cfg.estimator == "exact"
+        return _NetReward(self.mdp.n_states, cfg.step_size, cfg.weight_decay, rng, inward)
 
 
 def make_irl(

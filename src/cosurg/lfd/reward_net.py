@@ -64,16 +64,29 @@ def forward(params: Params) -> tuple[NDArray[np.float32], tuple[NDArray[np.float
 
 
 def backward(
-    params: Params, cache: tuple[NDArray[np.float32], ...], dg: NDArray[np.float32]
+    params: Params,
+    cache: tuple[NDArray[np.float32], ...],
+    dg: NDArray[np.float32],
+    inward: bool = False,
 ) -> Params:
-    """Gradient of sum(dg * g) with respect to every parameter. dg: (S,)."""
+    """Gradient of sum(dg * g) with respect to every parameter. dg: (S,).
+
+    ``inward``: where ``dg`` pushes a state's g back towards 0 (``dg * g < 0``), pass
+    it through the tanh with slope 1 instead of ``1 - g**2``, so that a saturated
+    state still learns (see :mod:`cosurg.lfd.irl`); no longer the exact gradient.
+    """
     from cosurg.lfd import _kernels
 
     (g,) = cache
+    dt = params["W1"].dtype
+    dg = np.asarray(dg, dt)
+    slope = 1 - g * g
+    if inward:
+        slope = np.where(dg * g < 0, np.ones((), dt), slope)
     grads = {k: np.empty_like(v) for k, v in params.items()}
     _kernels.net_backward(
-        params["W1"], params["b1"], params["W2"], params["b2"], params["W3"], g,
-        np.asarray(dg, params["W1"].dtype), grads["W1"], grads["b1"], grads["W2"],
+        params["W1"], params["b1"], params["W2"], params["b2"], params["W3"],
+        (dg * slope).astype(dt), grads["W1"], grads["b1"], grads["W2"],
         grads["b2"], grads["W3"], grads["b3"],
     )  # fmt: skip
     return grads

@@ -17,6 +17,7 @@ learns them: minutes). Issue 11's target: >= 200 trials/s on 2 cores.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -72,12 +73,14 @@ def main() -> None:
             print("ray: skipped (not importable; pip install 'cosurg[ray]')")
     n_trials = args.studies * args.participants * 24
     print(f"{args.studies} studies x {args.participants} participant(s) = {n_trials} trials")
+    print("load average before: {:.2f} {:.2f} {:.2f} (2 cores)".format(*os.getloadavg()))
     ref: list[str] | None = None
     for label, name, workers in runs:
         rate, results = _bench(make_executor(name, workers), warm[:workers], tasks)
         same = "" if ref is None else ("  (identical results)" if results == ref else "  DIFFER")
         ref = ref or results
         print(f"{label:28s} {rate:7.1f} trials/s{same}")
+    print("load average after: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
 
 
 if __name__ == "__main__":

@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from cosurg.control import _kernels as K
+from cosurg.control.arbitration import ArbitrationConfig, make_arbitration
+from cosurg.control.fuzzy import FuzzyConfig, MamdaniEngine
 from cosurg.control.prediction import LMSConfig, LMSPredictor
-from cosurg.control.shared import SharedController
+from cosurg.control.shared import SharedControlConfig, SharedController
 from cosurg.planning.potential_field import PotentialField
 
 
@@ -140,3 +142,42 @@ def test_importing_cosurg_does_not_import_numba() -> None:
         "assert 'numba' not in sys.modules, 'numba imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize(
+    "fuzzy",
+    [
+        FuzzyConfig(),
+        # vertical edges and non-covering terms: "no rule fires" and clipped pieces
+        FuzzyConfig(
+            direction_deg=((0.0, 0.0, 40.0), (30.0, 60.0, 90.0), (100.0, 180.0, 180.0)),
+            step_mm=((0.0, 0.0, 1.0), (0.5, 1.0, 2.0), (2.5, 5.0, 5.0)),
+        ),
+    ],
+)
+def test_compiled_fuzzy_inference_is_the_scalar_engine_bit_for_bit(fuzzy):
+    eng = MamdaniEngine(fuzzy)
+    fz = K.fuzzy_tables(eng)
+    rng = np.random.default_rng(4)
+    es = np.r_[rng.uniform(-20, 200, 300), 0.0, 45.0, 90.0, 180.0, np.nan, np.inf, -np.inf]
+    ls = np.r_[rng.uniform(-1, 6, 300), 0.0, 0.5, 1.0, 5.0, np.nan, -np.inf, np.inf]
+    for r in range(3):
+        for e, l in zip(es, ls, strict=True):
+            assert K.delta_alpha(e, l, r, fz) == eng.delta_alpha_scalar(e, l, r), (e, l, r)
+
+
+@pytest.mark.parametrize("mode", ["none", "simple", "auto"])
+def test_compiled_arbitration_is_the_policy(mode):
+    arb = ArbitrationConfig(mode=mode, alpha=0.3, alpha_min=0.1, alpha_max=0.9)
+    sc = SharedController(PotentialField(np.c_[np.arange(50.0), np.zeros(50), np.zeros(50)]),
+                          SharedControlConfig(arbitration=arb))  # fmt: skip
+    policy = make_arbitration(arb)
+    rng = np.random.default_rng(2)
+    for alpha, e, l, d in rng.uniform([-0.2, 0, 0, 0], [1.2, 180, 3, 1], size=(200, 4)):
+        assert K.arbitrate(sc._par, sc._fz, alpha, e, l, d) == (
+            policy.update(alpha, e, l, d),
+            policy.rule_index,
+        )
+    assert K.arbitrate(sc._par, sc._fz, 0.5, np.nan, np.nan, np.nan)[0] == policy.update(
+        0.5, np.nan, np.nan, np.nan
+    )

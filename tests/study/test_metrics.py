@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from scipy.integrate import quad
 
 from cosurg.errors import ConfigError, DataError
-from cosurg.study import metrics
 from cosurg.study.metrics import (
     alpha_stats,
     completion_time,
@@ -215,9 +214,9 @@ def test_distance_to_polyline_hand_values():
     assert distance_to_polyline(pts[:1], ref[:1])[0] == pytest.approx(math.sqrt(34.0))
 
 
-def test_distance_to_polyline_chunking_matches_brute_force(monkeypatch):
+def test_distance_to_polyline_block_pruning_matches_brute_force():
     rng = np.random.default_rng(1)
-    ref = np.cumsum(rng.normal(size=(40, 3)), axis=0)
+    ref = np.cumsum(rng.normal(size=(200, 3)), axis=0)  # 13 blocks of 16 segments
     pts = rng.normal(scale=5.0, size=(300, 3))
     expected = np.empty(len(pts))
     for i, p in enumerate(pts):  # brute force, point by point and segment by segment
@@ -226,7 +225,6 @@ def test_distance_to_polyline_chunking_matches_brute_force(monkeypatch):
             u = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0, 1)
             best = min(best, float(np.linalg.norm(p - (a + u * (b - a)))))
         expected[i] = best
-    monkeypatch.setattr(metrics, "_CHUNK_PAIRS", 100)  # forces many chunks
     assert np.allclose(distance_to_polyline(pts, ref), expected, atol=1e-12)
 
 

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from cosurg.errors import ConfigError, DataError
-from cosurg.operators import InputDevice
+from cosurg.operators import InputDevice, SimulatedParticipant, sample_participants
 from cosurg.planning import smooth_path
 from cosurg.robot import make_robot
+from cosurg.robot.kinematic import KinematicPSM
+from cosurg.task import trajectory_follow as tf
 from cosurg.task.trajectory_follow import (
     TaskConfig,
     TrajectoryFollowTask,
@@ -19,6 +21,7 @@ from cosurg.task.trajectory_follow import (
     TrialSpec,
     disturbance_vector,
     run_trial,
+    run_trial_on,
     trial_seeds,
 )
 
@@ -315,3 +318,59 @@ def test_held_ticks_hold_the_tool_and_drop_the_carry():
         assert np.linalg.norm(task.tool_mm - before) < 0.5
     finally:
         task.close()
+
+
+# -- the compiled trial loop -------------------------------------------------------------
+
+
+class _PythonOnlyPSM(KinematicPSM):
+    """A KinematicPSM the compiled tick does not recognise: every tick runs through the
+    objects' methods (servo_cp, step, measured_cp) as for any other backend."""
+
+
+class _PythonReadParticipant:
+    """A SimulatedParticipant wrapped so that run_trial calls its read() each tick."""
+
+    def __init__(self, inner: SimulatedParticipant) -> None:
+        self.inner = inner
+        self.reset, self.read, self.close = inner.reset, inner.read, inner.close
+
+
+@pytest.mark.parametrize(
+    ("mode", "disturbance"), [("none", True), ("simple", False), ("auto", True)]
+)
+def test_compiled_trial_equals_the_python_tick_exactly(mode, disturbance, monkeypatch):
+    """run_trial with a simulated participant and the kinematic PSM runs the compiled loop;
+    with a backend or device it does not know, the Python tick calls the same maths
+    through the objects: the records agree bit for bit. The 21 s limit with an
+    unreachable target (radius 1 nm) runs past one block of the participant's noise."""
+    cfg = TaskConfig(time_limit_s=21.0, target_radius_mm=1e-6)
+    params = sample_participants(2, 3)[1]
+    spec = _spec(mode, disturbance, seed=11)
+    compiled_runs: list[int] = []
+    run_compiled = tf._run_compiled
+    monkeypatch.setattr(tf, "_run_compiled", lambda *a: compiled_runs.append(1) or run_compiled(*a))
+    fast = run_trial(spec, SimulatedParticipant(params), cfg)
+    device = _PythonReadParticipant(SimulatedParticipant(params))
+    slow = run_trial(spec, device, cfg, robot=_PythonOnlyPSM())  # type: ignore[arg-type]
+    assert compiled_runs == [1]  # the first trial only
+    assert fast.n_ticks == slow.n_ticks == 2100 and not fast.success
+    for f in dataclasses.fields(TrialRecord):
+        a, b = getattr(fast, f.name), getattr(slow, f.name)
+        if isinstance(a, np.ndarray):
+            assert a.dtype == b.dtype and np.array_equal(a, b), f.name
+        elif isinstance(a, float) and math.isnan(a):
+            assert math.isnan(b), f.name
+        else:
+            assert a == b, f.name
+
+
+def test_a_reused_task_runs_a_trial_as_a_fresh_one():
+    params = sample_participants(1, 0)[0]
+    spec = _spec("auto", True, seed=5)
+    fresh = run_trial(spec, SimulatedParticipant(params), CONFIG)
+    task = TrajectoryFollowTask(REFERENCE, PLANNED, "auto", True, CONFIG)
+    run_trial_on(task, _spec("auto", True, seed=9), SimulatedParticipant(params))
+    again = run_trial_on(task, spec, SimulatedParticipant(params))
+    assert np.array_equal(again.measured, fresh.measured)
+    assert np.array_equal(again.alpha, fresh.alpha) and again.success == fresh.success

@@ -1,4 +1,4 @@
-"""Compiled kernels of the control tick (numba): one call per tick for the horizon.
+"""Compiled kernels of the control tick (numba): one call per tick (:func:`step`).
 
 Importing this module imports numba; nothing else in cosurg imports it at import
 time (the controller and the predictor import it when first constructed). Every
@@ -64,6 +64,14 @@ PARAMS_DTYPE = np.dtype(
         ("increments", np.bool_),
         ("use_lms", np.bool_),  # run the LMS predictor inside the kernel
         ("direction", np.int64),  # w: 0 lookahead, 1 tangent, 2 advance (DIRECTION_ERRORS)
+        ("max_step", np.float64),  # rate limit per period [mm]
+        ("carry_max", np.float64),  # cap of the rate limit's carry [mm]
+        ("arb", np.int64),  # arbitration: 0 none, 1 simple, 2 auto (ARB_*)
+        ("alpha_const", np.float64),  # alpha of "simple"
+        ("alpha_lo", np.float64),  # clip of alpha in "auto"
+        ("alpha_hi", np.float64),
+        ("t1", np.float64),  # rule-set thresholds [mm]
+        ("t2", np.float64),
     ]
 )
 """The kernel's scalar parameters, by name (one record)."""
@@ -423,3 +431,243 @@ def horizon(
         cross = math.sqrt(ax * ax + ay * ay + az * az)
         e = math.degrees(math.atan2(cross, vx * wx + vy * wy + vz * wz))
     return e, l, d, s, ua0x, ua0y, ua0z
+
+
+# -- arbitration (cosurg.control.arbitration, cosurg.control.fuzzy) -----------------------------
+
+ARB_NONE, ARB_SIMPLE, ARB_AUTO = 0, 1, 2
+"""``par.arb`` of the built-in policies (their names' order in ``ARBITRATIONS``)."""
+
+# Header row of ``fz``: the scalar terms, rules and universes of a MamdaniEngine.
+F_E, F_L, F_RULES, F_E_RANGE, F_L_RANGE, F_OUT_RANGE, F_HEADER = 0, 15, 30, 57, 59, 61, 63
+
+
+def fuzzy_tables(engine: object) -> FloatArray:
+    """The (1 + n_tables, W) array of a :class:`~cosurg.control.fuzzy.MamdaniEngine`.
+
+    Row 0: the direction and step terms (a, b, c, 1/(b-a), 1/(c-b)) x 3 each, Table I's
+    27 output-term indices, the three universes. Rows 1..: one subset table each:
+    members (3), peak, the number K of inner heights, the K heights, then (K + 1)
+    area rows (3) and (K + 1) moment rows (4). The same floats as the engine's scalar
+    path (``delta_alpha_scalar``), which :func:`delta_alpha` evaluates in its order.
+    """
+    e = engine  # the engine's precomputed scalar tables (same package)
+    tabs = e._scalar_tables  # type: ignore[attr-defined]
+    k_max = max((len(t[4]) for t in tabs), default=0)
+    width = max(F_HEADER, 5 + k_max + 7 * (k_max + 1))
+    fz = np.zeros((1 + len(tabs), width))
+    head = [v for t in e._e_terms for v in t] + [v for t in e._l_terms for v in t]  # type: ignore[attr-defined]
+    head += [float(o) for rules in e._rules for o in rules]  # type: ignore[attr-defined]
+    head += [*e._e_range, *e._l_range, *e._out_range]  # type: ignore[attr-defined]
+    fz[0, :F_HEADER] = head
+    for r, (i0, i1, i2, peak, inner, area, moment) in enumerate(tabs, start=1):
+        k = len(inner)
+        row = [i0, i1, i2, peak, k, *inner]
+        row += [v for a in area for v in a]
+        row += [v for m in moment for v in m]
+        fz[r, : len(row)] = row
+    return fz
+
+
+@_jit
+def _memberships(x: float, fz: FloatArray, o: int) -> tuple[float, float, float]:
+    m0 = m1 = m2 = 0.0
+    for t in range(3):
+        b = o + 5 * t
+        a, p, c, inv_ab, inv_bc = fz[0, b], fz[0, b + 1], fz[0, b + 2], fz[0, b + 3], fz[0, b + 4]
+        if x < a or x > c:
+            m = 0.0
+        elif x < p:
+            m = (x - a) * inv_ab
+        elif x > p:
+            m = (c - x) * inv_bc
+        else:
+            m = 1.0  # the peak, or a vertical edge
+        if t == 0:
+            m0 = m
+        elif t == 1:
+            m1 = m
+        else:
+            m2 = m
+    return m0, m1, m2
+
+
+@_jit
+def _universe(x: float, lo: float, hi: float) -> float:
+    """Clip to the universe; NaN is its upper end (the worst case)."""
+    if x != x:
+        return hi
+    return lo if x < lo else hi if x > hi else x
+
+
+@_jit
+def _pick(i: float, c0: float, c1: float, c2: float) -> float:
+    return c0 if i == 0.0 else c1 if i == 1.0 else c2
+
+
+@_jit
+def delta_alpha(e_deg: float, l_mm: float, rule_index: int, fz: FloatArray) -> float:
+    """``MamdaniEngine.delta_alpha_scalar`` on the tables of :func:`fuzzy_tables`."""
+    e_deg = _universe(e_deg, fz[0, F_E_RANGE], fz[0, F_E_RANGE + 1])
+    l_mm = _universe(l_mm, fz[0, F_L_RANGE], fz[0, F_L_RANGE + 1])
+    me = _memberships(e_deg, fz, F_E)
+    ml = _memberships(l_mm, fz, F_L)
+    c0 = c1 = c2 = 0.0  # clip level of each output term
+    r0 = F_RULES + 9 * rule_index
+    for i in range(3):
+        mli = ml[i]
+        if mli > 0.0:
+            for j in range(3):
+                f = me[j]
+                if f > 0.0:
+                    if mli < f:
+                        f = mli  # min AND; clipping implication
+                    o = int(fz[0, r0 + 3 * i + j])
+                    if o == 0:  # max aggregation
+                        c0 = f if f > c0 else c0
+                    elif o == 1:
+                        c1 = f if f > c1 else c1
+                    else:
+                        c2 = f if f > c2 else c2
+    den = num = 0.0
+    for r in range(1, fz.shape[0]):
+        row = fz[r]
+        s = min(_pick(row[0], c0, c1, c2), _pick(row[1], c0, c1, c2), _pick(row[2], c0, c1, c2))
+        if s <= 0.0:
+            continue
+        if s > row[3]:
+            s = row[3]
+        k = int(row[4])
+        p = 0
+        for h in range(k):
+            if s > row[5 + h]:
+                p += 1
+        a = 5 + k + 3 * p
+        b = 5 + k + 3 * (k + 1) + 4 * p
+        den += row[a] + s * (row[a + 1] + s * row[a + 2])
+        num += row[b] + s * (row[b + 1] + s * (row[b + 2] + s * row[b + 3]))
+    lo, hi = fz[0, F_OUT_RANGE], fz[0, F_OUT_RANGE + 1]
+    if den <= 0.0:
+        return 0.5 * (lo + hi)  # no rule fires (only with non-covering custom triangles)
+    y = num / den
+    return lo if y < lo else hi if y > hi else y
+
+
+@_jit
+def _clip_alpha(alpha: float, lo: float, hi: float) -> float:
+    if not alpha >= lo:  # also NaN
+        return lo
+    return hi if alpha > hi else alpha
+
+
+@_jit
+def arbitrate(
+    par: NDArray[np.void], fz: FloatArray, alpha: float, e: float, l: float, d: float
+) -> tuple[float, int]:
+    """The built-in policies' ``update``: (new alpha, rule index; -1 unless "auto")."""
+    p = par[0]
+    if p.arb == ARB_NONE:
+        return 0.0, -1
+    if p.arb == ARB_SIMPLE:
+        return p.alpha_const, -1
+    # Rule switching of Sec. III-B (NaN: far).
+    if d <= p.t1:
+        r = 0
+    elif d <= p.t2:
+        r = 1
+    else:
+        r = 2
+    da = delta_alpha(e, l, r, fz)
+    if da != da:
+        da = 0.0
+    lo, hi = p.alpha_lo, p.alpha_hi
+    return _clip_alpha(_clip_alpha(alpha, lo, hi) + da, lo, hi), r
+
+
+# -- the rest of the tick (cosurg.control.shared, steps 1, 5, 6) ---------------------------------
+
+# Controller state ``cs``: tool x_k, last hand, carry, alpha, e, l, d, s, rule index.
+C_X, C_H, C_K, C_ALPHA, C_E, C_L, C_D, C_S, C_RULE = 0, 3, 6, 9, 10, 11, 12, 13, 14
+C_SIZE = 15
+
+
+@_jit
+def _finite(v: float, fallback: float) -> float:
+    """v, NaN replaced by the fallback, clipped to +-FAR_MM."""
+    if -FAR_MM <= v <= FAR_MM:
+        return v
+    if v != v:
+        return fallback
+    return FAR_MM if v > 0.0 else -FAR_MM
+
+
+@_jit
+def hand_input(cs: FloatArray, hx: float, hy: float, hz: float) -> tuple[float, ...]:
+    """Step 1: the cleaned hand (3) and u_h (3); the hand becomes the last one."""
+    px, py, pz = cs[C_H], cs[C_H + 1], cs[C_H + 2]
+    hx, hy, hz = _finite(hx, px), _finite(hy, py), _finite(hz, pz)
+    cs[C_H], cs[C_H + 1], cs[C_H + 2] = hx, hy, hz
+    return hx, hy, hz, hx - px, hy - py, hz - pz
+
+
+@_jit
+def command(
+    par: NDArray[np.void], cs: FloatArray, vec: FloatArray, alpha: float,
+    uhx: float, uhy: float, uhz: float, uax: float, uay: float, uaz: float,
+) -> None:  # fmt: skip
+    """Step 6: eq. (9) with the rate limit and its carry, the workspace clip; new tool in cs."""
+    p = par[0]
+    lo, hi = p.lo, p.hi
+    x0, y0, z0 = cs[C_X], cs[C_X + 1], cs[C_X + 2]
+    beta = 1.0 - alpha
+    kx, ky, kz = cs[C_K], cs[C_K + 1], cs[C_K + 2]
+    ux = alpha * uax + beta * uhx + kx
+    uy = alpha * uay + beta * uhy + ky
+    uz = alpha * uaz + beta * uhz + kz
+    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+    max_step = p.max_step
+    if norm > max_step:
+        f = max_step / norm
+        mx, my, mz = ux * f, uy * f, uz * f
+        kx, ky, kz = ux - mx, uy - my, uz - mz
+        kn = norm - max_step
+        if kn > p.carry_max:
+            f = p.carry_max / kn
+            kx, ky, kz = kx * f, ky * f, kz * f
+    else:
+        mx, my, mz = ux, uy, uz
+        kx = ky = kz = 0.0
+    tx, ty, tz = x0 + mx, y0 + my, z0 + mz
+    # clip to the workspace (NaN -> lower corner, never reached)
+    x = lo[0] if not tx >= lo[0] else hi[0] if tx > hi[0] else tx
+    y = lo[1] if not ty >= lo[1] else hi[1] if ty > hi[1] else ty
+    z = lo[2] if not tz >= lo[2] else hi[2] if tz > hi[2] else tz
+    if (x != tx or y != ty or z != tz) and (kx != 0.0 or ky != 0.0 or kz != 0.0):
+        # drop the parts of the carry that push into a wall the tool is on
+        kx = 0.0 if (x >= hi[0] and kx > 0.0) or (x <= lo[0] and kx < 0.0) else kx
+        ky = 0.0 if (y >= hi[1] and ky > 0.0) or (y <= lo[1] and ky < 0.0) else ky
+        kz = 0.0 if (z >= hi[2] and kz > 0.0) or (z <= lo[2] and kz < 0.0) else kz
+    cs[C_K], cs[C_K + 1], cs[C_K + 2] = kx, ky, kz
+    cs[C_X], cs[C_X + 1], cs[C_X + 2] = x, y, z
+    cs[C_ALPHA] = alpha
+    vec[0, 0], vec[0, 1], vec[0, 2] = x, y, z
+    vec[2, 0], vec[2, 1], vec[2, 2] = uhx, uhy, uhz
+    vec[3, 0], vec[3, 1], vec[3, 2] = x - x0, y - y0, z - z0
+
+
+@_jit
+def step(
+    geo: FloatArray, par: NDArray[np.void], w: FloatArray, x: FloatArray, last: FloatArray,
+    count: IntArray, win: FloatArray, pred_hand: FloatArray, pred_tool: FloatArray,
+    vec: FloatArray, fz: FloatArray, cs: FloatArray, hx: float, hy: float, hz: float,
+) -> None:  # fmt: skip
+    """``SharedController.step`` with a built-in arbitration: steps 1-6, state in ``cs``."""
+    hx, hy, hz, uhx, uhy, uhz = hand_input(cs, hx, hy, hz)
+    x0, y0, z0 = cs[C_X], cs[C_X + 1], cs[C_X + 2]
+    e, l, d, s, uax, uay, uaz = horizon(
+        geo, par, w, x, last, count, win, pred_hand, pred_tool, vec, hx, hy, hz,
+        cs[C_ALPHA], x0, y0, z0,
+    )  # fmt: skip
+    alpha, rule = arbitrate(par, fz, cs[C_ALPHA], e, l, d)
+    command(par, cs, vec, alpha, uhx, uhy, uhz, uax, uay, uaz)
+    cs[C_E], cs[C_L], cs[C_D], cs[C_S], cs[C_RULE] = e, l, d, s, rule

@@ -46,16 +46,21 @@ How we read the paper (Sec. III, eq. 9, Algorithm 2), period k, tool at x_k, han
    wall forever, and cancel the next motion away from it).
 
 So with alpha = 0 the tool follows the hand exactly, and with alpha = 1 it follows
-the field. The tick allocates no arrays. Steps 2-4 are one call of a compiled
-kernel (:func:`cosurg.control._kernels.horizon`: the LMS update and prediction, the
-m field steps in the direct form ``p_i - p`` with every guard of
-:class:`PotentialField`, the closest point and the fuzzy inputs) on arrays
-allocated at construction; it agrees with ``PotentialField.step``,
-``Polyline.closest`` and ``LMSPredictor`` to rounding. A predictor other than
-:class:`LMSPredictor` is called from Python before the kernel. Steps 1, 5 and 6
-are on Python floats (faster than NumPy on 3 elements). numba is imported when the
-first controller is constructed, and the kernel is compiled (or loaded from its
-cache) on the first :meth:`SharedController.step`.
+the field. The tick allocates no arrays. With the LMS predictor and a built-in policy
+(``none | simple | auto``) the whole tick is one call of a compiled kernel
+(:func:`cosurg.control._kernels.step`) on arrays allocated at construction (the
+controller's state lives in them); the compiled trial loop
+(:mod:`cosurg.task._trial_kernel`) calls the same kernel. Steps 2-4
+(:func:`~cosurg.control._kernels.horizon`: the LMS update and prediction, the m field
+steps in the direct form ``p_i - p`` with every guard of :class:`PotentialField`, the
+closest point and the fuzzy inputs) agree with ``PotentialField.step``,
+``Polyline.closest`` and ``LMSPredictor`` to rounding; step 5 runs Table I's exact
+inference on the engine's own tables, bit for bit as
+:meth:`~cosurg.control.fuzzy.MamdaniEngine.delta_alpha_scalar`. Another predictor is
+called from Python before the horizon kernel, another policy (``learned:FILE``, an
+agent's) between it and the command kernel. numba is imported when the first
+controller is constructed, and the kernels are compiled (or loaded from their cache)
+on the first :meth:`SharedController.step`.
 """
 
 from __future__ import annotations
@@ -67,8 +72,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cosurg.control.arbitration import ArbitrationConfig, make_arbitration
-from cosurg.control.fuzzy import RULE_SETS
+from cosurg.control.arbitration import Arbitration, ArbitrationConfig, clip_alpha, make_arbitration
+from cosurg.control.fuzzy import RULE_SETS, engine
 from cosurg.control.prediction import LMSPredictor, Predictor, kernels
 from cosurg.errors import ConfigError
 from cosurg.planning.potential_field import FAR_MM, PotentialField
@@ -180,7 +185,7 @@ class SharedController:
         self.field = potential_field
         self.path = potential_field.path
         self.predictor: Predictor = predictor if predictor is not None else LMSPredictor()
-        self.arbitration = make_arbitration(config.arbitration)
+        self._arbitration = make_arbitration(config.arbitration)
         m = config.horizon
         self._lo = tuple(float(v) for v in ws.lo)
         self._hi = tuple(float(v) for v in ws.hi)
@@ -210,7 +215,20 @@ class SharedController:
             hi=self._hi,
             lookahead_mm=m * pf.step_length_mm,
             direction=DIRECTION_ERRORS.index(config.direction_error),
+            max_step=self._max_step,
+            carry_max=self._carry_max,
         )
+        arb = config.arbitration
+        self._builtin = self._arbitration if arb.mode in ("none", "simple", "auto") else None
+        self._fz = np.zeros((1, k.F_HEADER))
+        if arb.mode in ("none", "simple", "auto"):
+            par[0]["arb"] = ("none", "simple", "auto").index(arb.mode)
+            par[0]["alpha_const"] = clip_alpha(arb.alpha)
+            par[0]["alpha_lo"], par[0]["alpha_hi"] = arb.alpha_min, arb.alpha_max
+            par[0]["t1"], par[0]["t2"] = arb.thresholds_mm
+            if arb.mode == "auto":
+                self._fz = k.fuzzy_tables(engine(arb.fuzzy))
+        self._cs = np.zeros(k.C_SIZE)
         if isinstance(pred, LMSPredictor) and self._fused:
             par[0]["use_lms"], par[0]["mu"], par[0]["lms_eps"] = True, pred.mu, pred.eps
             par[0]["normalised"] = pred.variant != "plain"
@@ -221,6 +239,7 @@ class SharedController:
             lms = (*lms, np.zeros((3, 1)))
         self._par = par  # also read by tests/control/test_kernels.py
         self._kernel_args = (self._geo, par, *lms, self._pred_hand, self._pred_tool, self._vec)
+        self._step_args = (*self._kernel_args, self._fz, self._cs)
         views = [a.view() for a in (self._pred_tool, self._pred_hand, *self._vec)]
         for a in views:
             a.flags.writeable = False
@@ -248,36 +267,78 @@ class SharedController:
         tool = as_point_mm(tool_position, "shared control reset tool_position")
         hand = as_point_mm(hand_position, "shared control reset hand_position")
         x, y, z = self._clip_ws(*tool.tolist())
-        self._x, self._y, self._z = x, y, z
-        self._h = _finite3(hand, (0.0, 0.0, 0.0))
-        self._carry = (0.0, 0.0, 0.0)
-        self.alpha = self.arbitration.initial_alpha()
+        h = _finite3(hand, (0.0, 0.0, 0.0))
+        cs = self._cs
+        cs[:] = 0.0
+        cs[0:3] = x, y, z
+        cs[3:6] = h
+        self.alpha = self._arbitration.initial_alpha()
+        cs[14] = self._arbitration.rule_index
         self.predictor.reset()
-        self.predictor.update(list(self._h))
+        self.predictor.update(list(h))
         self._vec[:] = 0.0
         self._vec[0] = (x, y, z)
-        self._pred_hand[:] = self._h
+        self._pred_hand[:] = h
         self._pred_tool[:] = (x, y, z)
-        self.e_deg = 0.0
-        """Direction error e_theta of the last tick [deg]."""
-        self.l_mm = 0.0
-        """Predicted step length l of the last tick [mm]."""
-        self.d_mm = float(kernels().closest(x, y, z, self._geo)[0])
-        """Distance of the tool to the path at the start of the last tick [mm]."""
-        self.s_mm = 0.0
-        """Arc length of the tool's closest path point at the start of the last tick [mm]."""
+        cs[12] = float(kernels().closest(x, y, z, self._geo)[0])
         self.t = math.nan
         """Time passed to the last :meth:`step` [s] (recorded, not used)."""
 
     @property
+    def arbitration(self) -> Arbitration:
+        """The arbitration policy; the built-in ones run compiled inside the tick. Setting
+        another policy (e.g. an agent's) runs its ``update`` from Python each tick."""
+        return self._arbitration
+
+    @arbitration.setter
+    def arbitration(self, policy: Arbitration) -> None:
+        self._arbitration = policy
+        self._builtin = None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the whole tick runs compiled (the LMS predictor and a built-in policy):
+        then the compiled trial loop can run it (:mod:`cosurg.task._trial_kernel`)."""
+        return self._fused and self._builtin is not None
+
+    @property
+    def alpha(self) -> float:
+        """Dominance factor of the last tick's command, in [0, 1]."""
+        return float(self._cs[9])
+
+    @alpha.setter
+    def alpha(self, value: float) -> None:
+        self._cs[9] = value
+
+    @property
+    def e_deg(self) -> float:
+        """Direction error e_theta of the last tick [deg]."""
+        return float(self._cs[10])
+
+    @property
+    def l_mm(self) -> float:
+        """Predicted step length l of the last tick [mm]."""
+        return float(self._cs[11])
+
+    @property
+    def d_mm(self) -> float:
+        """Distance of the tool to the path at the start of the last tick [mm]."""
+        return float(self._cs[12])
+
+    @property
+    def s_mm(self) -> float:
+        """Arc length of the tool's closest path point at the start of the last tick [mm]."""
+        return float(self._cs[13])
+
+    @property
     def rule_index(self) -> int:
         """Rule set of the last tick as an index into ``RULE_SETS``; -1 unless ``"auto"``."""
-        return self.arbitration.rule_index
+        return int(self._cs[14]) if self._builtin is not None else self._arbitration.rule_index
 
     @property
     def rule_set(self) -> str | None:
         """Name of the rule set of the last tick; None unless ``"auto"``."""
-        i = self.arbitration.rule_index
+        i = self.rule_index
         return RULE_SETS[i] if i >= 0 else None
 
     def _clip_ws(self, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -286,16 +347,6 @@ class SharedController:
         y = ly if not y >= ly else hy if y > hy else y
         z = lz if not z >= lz else hz if z > hz else z
         return x, y, z
-
-    def _drop_into_walls(
-        self, x: float, y: float, z: float, kx: float, ky: float, kz: float
-    ) -> tuple[float, float, float]:
-        """The carry without its parts that push into a wall the tool is on."""
-        (lx, ly, lz), (hx, hy, hz) = self._lo, self._hi
-        kx = 0.0 if (x >= hx and kx > 0.0) or (x <= lx and kx < 0.0) else kx
-        ky = 0.0 if (y >= hy and ky > 0.0) or (y <= ly and ky < 0.0) else ky
-        kz = 0.0 if (z >= hz and kz > 0.0) or (z <= lz and kz < 0.0) else kz
-        return kx, ky, kz
 
     # -- the tick -----------------------------------------------------------------
 
@@ -311,7 +362,7 @@ class SharedController:
             (3,) the tool position [mm], unchanged (:attr:`tool_position`).
         """
         self.t = t
-        self._carry = (0.0, 0.0, 0.0)
+        self._cs[6:9] = 0.0  # the carry
         v = self._vec
         for row in (1, 2, 3):  # u_a, u_h, u
             v[row, 0] = v[row, 1] = v[row, 2] = 0.0
@@ -328,51 +379,27 @@ class SharedController:
             (3,) new tool position [mm], a read-only view (:attr:`tool_position`).
         """
         self.t = t
-        # 1. human input
-        hpx, hpy, hpz = self._h
-        hx, hy, hz = _finite3(human_position, self._h)
-        self._h = (hx, hy, hz)
-        uhx, uhy, uhz = hx - hpx, hy - hpy, hz - hpz
-        # 2.-4. prediction, Algorithm 2 from the tool's current position, fuzzy inputs
+        x, y, z = (human_position.tolist() if isinstance(human_position, np.ndarray)
+                   else human_position)  # fmt: skip
+        k = kernels()
+        if self.compiled:  # steps 1-6 in one call
+            k.step(*self._step_args, float(x), float(y), float(z))
+            return self.tool_position
+        cs = self._cs
+        hx, hy, hz, uhx, uhy, uhz = k.hand_input(cs, float(x), float(y), float(z))
         if not self._fused:
             hin = self._hand_in
             hin[0], hin[1], hin[2] = hx, hy, hz
             self.predictor.update(hin)
             self.predictor.predict_into(self._pred_hand)
-        x0, y0, z0 = self._x, self._y, self._z
-        e, l, d, s, uax0, uay0, uaz0 = kernels().horizon(
-            *self._kernel_args, hx, hy, hz, float(self.alpha), x0, y0, z0
+        x0, y0, z0 = cs[0:3].tolist()
+        e, l, d, s, uax0, uay0, uaz0 = k.horizon(
+            *self._kernel_args, hx, hy, hz, float(cs[9]), x0, y0, z0
         )
-        # 5. arbitration
-        alpha = self.arbitration.update(self.alpha, e, l, d)
-        self.alpha = alpha
-        beta = 1.0 - alpha
-        # 6. command (eq. 9) and safety limits
-        kx, ky, kz = self._carry
-        ux = alpha * uax0 + beta * uhx + kx
-        uy = alpha * uay0 + beta * uhy + ky
-        uz = alpha * uaz0 + beta * uhz + kz
-        norm = math.hypot(ux, uy, uz)
-        if norm > self._max_step:
-            f = self._max_step / norm
-            mx, my, mz = ux * f, uy * f, uz * f
-            kx, ky, kz = ux - mx, uy - my, uz - mz
-            kn = norm - self._max_step
-            if kn > self._carry_max:
-                f = self._carry_max / kn
-                kx, ky, kz = kx * f, ky * f, kz * f
-            self._carry = (kx, ky, kz)
+        if self._builtin is not None:
+            alpha, rule = k.arbitrate(self._par, self._fz, float(cs[9]), e, l, d)
         else:
-            mx, my, mz = ux, uy, uz
-            self._carry = (0.0, 0.0, 0.0)
-        x, y, z = self._clip_ws(x0 + mx, y0 + my, z0 + mz)
-        if (x, y, z) != (x0 + mx, y0 + my, z0 + mz) and self._carry != (0.0, 0.0, 0.0):
-            self._carry = self._drop_into_walls(x, y, z, *self._carry)
-        self._x, self._y, self._z = x, y, z
-        # records
-        self.e_deg, self.l_mm, self.d_mm, self.s_mm = e, l, d, s
-        v = self._vec  # rows 1 (u_a) and 4 (w) are written by the kernel
-        v[0, 0], v[0, 1], v[0, 2] = x, y, z
-        v[2, 0], v[2, 1], v[2, 2] = uhx, uhy, uhz
-        v[3, 0], v[3, 1], v[3, 2] = x - x0, y - y0, z - z0
+            alpha, rule = self._arbitration.update(float(cs[9]), e, l, d), -1
+        k.command(self._par, cs, self._vec, float(alpha), uhx, uhy, uhz, uax0, uay0, uaz0)
+        cs[10:15] = e, l, d, s, rule
         return self.tool_position

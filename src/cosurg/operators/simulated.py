@@ -109,16 +109,18 @@ model is direct teleoperation), and it does not adapt within a trial. With
 alpha > 0 it moves its hand at its usual speed, so the tool's speed along the
 path is (1 - alpha) times the hand's plus what the autonomy adds.
 
-Cost: pure-Python float arithmetic on preconverted lists, with no NumPy call
-per tick except the returned (3,) array; the closest point is found by a local
-search from the previous one. About 3-6 us per ``read`` on the development
-machine.
+Cost: the per-tick behaviour is one compiled function
+(:func:`cosurg.operators._kernels.read`, numba) on state arrays; ``read`` from Python
+costs a few us, mostly the call, and the compiled trial loop
+(:mod:`cosurg.task._trial_kernel`) calls the same function without leaving machine code.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -127,9 +129,6 @@ from cosurg.errors import ConfigError
 from cosurg.validate import as_point_mm, as_points_mm
 
 FloatArray = NDArray[np.float64]
-
-_EPS_S = 1e-9
-_NOISE_BLOCK = 3 * 2048
 
 
 @dataclass(frozen=True)
@@ -300,15 +299,49 @@ def _quintic(
     """Coefficients c1..c5 of x(s) = sum c_i s^i, s = t/T in [0, 1], minimum jerk.
 
     Boundary conditions x(0) = 0, x'(0) = v0, x''(0) = a0, x(T) = d, x'(T) = v1, x''(T) = 0.
+    (The compiled kernel's, :func:`cosurg.operators._kernels._quintic`.)
     """
-    v0n, a0n, v1n = v0 * T, a0 * T * T, v1 * T
-    return (
-        v0n,
-        0.5 * a0n,
-        10.0 * d - 6.0 * v0n - 4.0 * v1n - 1.5 * a0n,
-        -15.0 * d + 8.0 * v0n + 7.0 * v1n + 1.5 * a0n,
-        6.0 * d - 3.0 * v0n - 3.0 * v1n - 0.5 * a0n,
-    )
+    out = np.zeros(5)
+    kernels()._quintic(out, 0, float(d), float(v0), float(a0), float(v1), float(T))
+    c1, c2, c3, c4, c5 = out.tolist()
+    return c1, c2, c3, c4, c5
+
+
+@functools.lru_cache(maxsize=16)
+def _perceived_geometry(
+    ref_bytes: bytes, shape: tuple[int, ...]
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(perceived path (K, 3), segments (K-1, 3), their lengths, the kernel's ``pg``) of a
+    reference given by its bytes (read-only arrays, computed once per reference)."""
+    K = kernels()
+    ref = perceived_path(np.frombuffer(ref_bytes, dtype=np.float64).reshape(shape))
+    if len(ref) < 2:
+        raise ConfigError("reference_mm needs at least 2 points 1 mm or more apart")
+    seg = np.diff(ref, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    nseg = len(seg_len)
+    pg = np.zeros((9, nseg + 1))
+    pg[K.G_X : K.G_X + 3, :nseg] = ref[:-1].T
+    pg[K.G_DX : K.G_DX + 3, :nseg] = seg.T
+    pg[K.G_IL2, :nseg] = 1.0 / seg_len**2
+    pg[K.G_IL, :nseg] = 1.0 / seg_len
+    pg[K.G_CUM, 1:] = np.cumsum(seg_len)
+    for a in (ref, seg, seg_len, pg):
+        a.flags.writeable = False
+    return ref, seg, seg_len, pg
+
+
+_kernels: ModuleType | None = None
+
+
+def kernels() -> ModuleType:
+    """``cosurg.operators._kernels``, imported on first use (it imports numba)."""
+    global _kernels
+    if _kernels is None:
+        from cosurg.operators import _kernels as module
+
+        _kernels = module
+    return _kernels
 
 
 class SimulatedParticipant:
@@ -319,6 +352,10 @@ class SimulatedParticipant:
     one, which differs by the signal-dependent noise and drives the hand. The
     participant learns about its execution error only by seeing the tool.
 
+    The per-tick behaviour is compiled (:func:`cosurg.operators._kernels.read`) on
+    state arrays that :meth:`reset` fills; :attr:`state` gives them to the compiled
+    trial loop.
+
     Args:
         params: the participant's parameters.
         max_onsets: capacity of the onset log (``onsets_s``); later onsets are not logged.
@@ -327,13 +364,13 @@ class SimulatedParticipant:
     def __init__(self, params: ParticipantParams, *, max_onsets: int = 4096) -> None:
         self.params = params
         self._onsets = np.zeros(int(max_onsets))
-        self._n_onsets = 0
+        self._si = np.zeros(6, dtype=np.int64)
         self._ready = False
 
     @property
     def onsets_s(self) -> FloatArray:
         """(K,) times of the correction (sub-movement) onsets of the current trial [s] (a copy)."""
-        return self._onsets[: self._n_onsets].copy()
+        return self._onsets[: int(self._si[4])].copy()
 
     def reset(
         self,
@@ -352,76 +389,74 @@ class SimulatedParticipant:
             period_s: control period [s].
             seed: seed of this trial's ``np.random.Generator``.
         """
+        K = kernels()
         p = self.params
         ref = as_points_mm(reference_mm, "simulated participant reference_mm")
         start = as_point_mm(start_mm, "simulated participant start_mm")
         target = as_point_mm(target_mm, "simulated participant target_mm")
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ConfigError(f"period_s must be > 0, got {period_s}")
-        ref = perceived_path(ref)
-        if len(ref) < 2:
-            raise ConfigError("reference_mm needs at least 2 points 1 mm or more apart")
-        seg = np.diff(ref, axis=0)
-        seg_len = np.linalg.norm(seg, axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        ref, seg, seg_len, pg = _perceived_geometry(ref.tobytes(), ref.shape)
+        nseg = len(seg_len)
+        self._pg = pg
 
-        self._X, self._Y, self._Z = ref[:-1, 0].tolist(), ref[:-1, 1].tolist(), ref[:-1, 2].tolist()
-        self._DX, self._DY, self._DZ = seg[:, 0].tolist(), seg[:, 1].tolist(), seg[:, 2].tolist()
-        self._IL2 = (1.0 / seg_len**2).tolist()
-        self._IL = (1.0 / seg_len).tolist()
-        self._cum = cum.tolist()
-        self._S = float(cum[-1])
-        self._nseg = len(seg_len)
-        self._target = tuple(target.tolist())
-        self._lookahead_mm = p.speed_mm_s * p.lookahead_s
+        a1, a2, b = tremor_ar2(
+            p.tremor_hz, p.tremor_q, p.tremor_rms_hand_mm * p.motion_scale / math.sqrt(3.0),
+            period_s,
+        )  # fmt: skip
+        pp = np.zeros(K.P_SIZE)
+        pp[K.P_REFRACTORY], pp[K.P_DEAD_ZONE], pp[K.P_SPEED] = (
+            p.refractory_s, p.dead_zone_mm, p.speed_mm_s,
+        )  # fmt: skip
+        pp[K.P_LOOKAHEAD_S], pp[K.P_SUB], pp[K.P_SDN] = p.lookahead_s, p.submovement_s, p.sdn_coef
+        pp[K.P_LOOKAHEAD_MM] = p.speed_mm_s * p.lookahead_s
+        pp[K.P_S] = pg[K.G_CUM, nseg]
+        pp[K.P_TARGET : K.P_TARGET + 3] = target
+        pp[K.P_A1], pp[K.P_A2], pp[K.P_B] = a1, a2, b
+        self._pp = pp
 
         # start the local searches from the globally closest segment to the start
         u = np.clip(np.einsum("ij,ij->i", start - ref[:-1], seg) / seg_len**2, 0.0, 1.0)
         d2 = np.sum((ref[:-1] + u[:, None] * seg - start) ** 2, axis=1)
-        self._j = int(np.argmin(d2))
-        self._ja = self._j
-
-        self._rng = np.random.default_rng(seed)
-        self._noise: list[float] = []
-        self._iz = 0
         n_delay = max(0, round(p.delay_s / period_s))
-        self._nbuf = n_delay + 1
-        sx, sy, sz = start.tolist()
-        self._tx, self._ty, self._tz = [sx] * self._nbuf, [sy] * self._nbuf, [sz] * self._nbuf
-        self._hx, self._hy, self._hz = [sx] * self._nbuf, [sy] * self._nbuf, [sz] * self._nbuf
-        self._last_tool = (sx, sy, sz)
-        self._hi = (sx, sy, sz)  # intended hand at the previous tick
-        self._k = 0
+        si = self._si
+        si[:] = 0
+        si[K.I_J] = si[K.I_JA] = int(np.argmin(d2))
+        si[K.I_NBUF] = n_delay + 1
+        self._rb = np.repeat(np.concatenate([start, start])[:, None], n_delay + 1, axis=1)
 
         # plans (intended, executed): (h0, D, ve, coefficients), a quintic on
-        # [t_on, t_on + T] and then constant velocity ve
-        rest = ((sx, sy, sz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), ((0.0,) * 5,) * 3)
-        self._pi: _Plan = rest
-        self._pe: _Plan = rest
-        self._t_on, self._T = 0.0, 1.0
-        self._reach = False
-        self._t_last = -math.inf
-        self._n_onsets = 0
+        # [t_on, t_on + T] and then constant velocity ve; both start at rest
+        st = np.zeros(K.S_SIZE)
+        for o in (K.S_LAST, K.S_HI, K.S_PI, K.S_PE):
+            st[o : o + 3] = start  # last valid tool, intended hand, plan origins
+        st[K.S_T_ON], st[K.S_T], st[K.S_T_LAST] = 0.0, 1.0, -math.inf
 
-        self._a1, self._a2, self._b = tremor_ar2(
-            p.tremor_hz, p.tremor_q, p.tremor_rms_hand_mm * p.motion_scale / math.sqrt(3.0),
-            period_s,
-        )  # fmt: skip
+        self._rng = rng = np.random.default_rng(seed)
         # start the tremor in its stationary distribution (no warm-up transient)
-        g0 = (1.0 - self._a2) / ((1.0 + self._a2) * ((1.0 - self._a2) ** 2 - self._a1**2))
-        rho = self._a1 / (1.0 - self._a2)
-        z = self._rng.standard_normal((2, 3)) * self._b * math.sqrt(g0)
-        self._w1 = z[0].tolist()
-        self._w2 = (rho * z[0] + math.sqrt(1.0 - rho * rho) * z[1]).tolist()
+        g0 = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
+        rho = a1 / (1.0 - a2)
+        z = rng.standard_normal((2, 3)) * b * math.sqrt(g0)
+        st[K.S_W1 : K.S_W1 + 3] = z[0]
+        st[K.S_W2 : K.S_W2 + 3] = rho * z[0] + math.sqrt(1.0 - rho * rho) * z[1]
+        self._st = st
+        self._noise = np.empty((0, K.NOISE_BLOCK))
         self._ready = True
         return start.copy()
 
-    def _normals(self) -> list[float]:
-        """The noise buffer, refilled in blocks so that draws stay allocation-light."""
-        if self._iz + 6 > len(self._noise):
-            self._noise = self._rng.standard_normal(_NOISE_BLOCK).tolist()
-            self._iz = 0
-        return self._noise
+    @property
+    def state(self) -> tuple[np.ndarray, ...]:
+        """The kernel's state arrays (pp, pg, st, si, rb, noise, onsets), after
+        :meth:`ensure_noise`; the compiled trial loop advances them in place."""
+        return self._pp, self._pg, self._st, self._si, self._rb, self._noise, self._onsets
+
+    def ensure_noise(self, n_reads: int = 1) -> None:
+        """Draw noise blocks (in order, from the trial's generator) for ``n_reads`` reads."""
+        K = kernels()
+        need = (int(self._si[K.I_C]) + 2 * n_reads - 1) // K.TRIPLES + 1
+        if need > self._noise.shape[0]:
+            more = self._rng.standard_normal((need - self._noise.shape[0], K.NOISE_BLOCK))
+            self._noise = np.concatenate([self._noise, more])
 
     def read(self, t_s: float, tool_mm: ArrayLike) -> FloatArray:
         """Hand position [mm, task frame] for time ``t_s`` given the measured tool [mm].
@@ -438,185 +473,13 @@ class SimulatedParticipant:
             if arr.shape != (3,):
                 raise ConfigError(f"tool_mm must have shape (3,), got {arr.shape}") from None
             x, y, z = arr.tolist()
-        if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
-            self._last_tool = (x, y, z)
-        else:
-            x, y, z = self._last_tool
-        k = self._k
-        nb = self._nbuf
-        i = k % nb
-        self._tx[i], self._ty[i], self._tz[i] = x, y, z
-        self._hx[i], self._hy[i], self._hz[i] = self._hi  # intended hand behind this tool sample
-        self._k = k + 1
-
-        tau = t_s - self._t_on
-        hx, hy, hz = _plan_pos(self._pi, tau, self._T)
-        if t_s - self._t_last >= self.params.refractory_s - _EPS_S:
-            j = (k + 1) % nb  # the slot written delay ticks ago
-            px = self._tx[j] + hx - self._hx[j]  # forward model: seen tool + own motion since
-            py = self._ty[j] + hy - self._hy[j]
-            pz = self._tz[j] + hz - self._hz[j]
-            self._check(t_s, tau, hx, hy, hz, px, py, pz)
-        self._hi = (hx, hy, hz)
-        ex, ey, ez = _plan_pos(self._pe, t_s - self._t_on, self._T)
-
-        # tremor (AR(2) per axis), already scaled to the task frame
-        zs = self._normals()
-        iz = self._iz
-        a1, a2, b = self._a1, self._a2, self._b
-        w1, w2 = self._w1, self._w2
-        wx = a1 * w1[0] + a2 * w2[0] + b * zs[iz]
-        wy = a1 * w1[1] + a2 * w2[1] + b * zs[iz + 1]
-        wz = a1 * w1[2] + a2 * w2[2] + b * zs[iz + 2]
-        self._iz = iz + 3
-        self._w2 = w1
-        self._w1 = [wx, wy, wz]
-        return np.array((ex + wx, ey + wy, ez + wz))
-
-    def _check(
-        self, t: float, tau: float, hx: float, hy: float, hz: float,
-        px: float, py: float, pz: float,
-    ) -> None:  # fmt: skip
-        """Event trigger: start a new sub-movement if the plan's error exceeds the dead zone.
-
-        (hx, hy, hz) is the intended hand now, (px, py, pz) the estimated tool now.
-        """
-        p = self.params
-        X, Y, Z, IL2 = self._X, self._Y, self._Z, self._IL2
-        DX, DY, DZ = self._DX, self._DY, self._DZ
-        nseg = self._nseg
-
-        # closest point on the perceived path: local descent from the previous segment
-        j = self._j
-        best, ub = _seg_d2(j, px, py, pz, X, Y, Z, DX, DY, DZ, IL2)
-        for step in (1, -1):
-            while 0 <= j + step < nseg:
-                d2, u = _seg_d2(j + step, px, py, pz, X, Y, Z, DX, DY, DZ, IL2)
-                if d2 >= best:
-                    break
-                j, best, ub = j + step, d2, u
-        self._j = j
-        cum = self._cum
-        s_aim = cum[j] + ub * (cum[j + 1] - cum[j]) + self._lookahead_mm
-
-        h0, D, ve, _ = self._pi
-        if s_aim >= self._S:  # the target is within the look-ahead: reach it
-            ax, ay, az = self._target
-            if self._reach:  # predicted miss of the intended end point
-                ex = px + (h0[0] + D[0] - hx) - ax
-                ey = py + (h0[1] + D[1] - hy) - ay
-                ez = pz + (h0[2] + D[2] - hz) - az
-                e2 = ex * ex + ey * ey + ez * ez
-            else:
-                e2 = math.inf
-            reach = True
-        else:
-            ja = self._ja
-            while ja < nseg - 1 and cum[ja + 1] <= s_aim:
-                ja += 1
-            while ja > 0 and cum[ja] > s_aim:
-                ja -= 1
-            self._ja = ja
-            u = (s_aim - cum[ja]) * self._IL[ja]
-            ax, ay, az = X[ja] + u * DX[ja], Y[ja] + u * DY[ja], Z[ja] + u * DZ[ja]
-            L = p.lookahead_s  # miss of the aim point if the planned velocity is kept
-            ex, ey, ez = px + ve[0] * L - ax, py + ve[1] * L - ay, pz + ve[2] * L - az
-            e2 = ex * ex + ey * ey + ez * ez
-            reach = False
-        if e2 <= p.dead_zone_mm * p.dead_zone_mm:
-            return
-
-        # onset of a new sub-movement, from each plan's current state
-        T_old = self._T
-        vi, ai = _plan_state(self._pi, tau, T_old)
-        xe = _plan_pos(self._pe, tau, T_old)
-        vx, ax_ = _plan_state(self._pe, tau, T_old)
-        zs = self._normals()
-        iz = self._iz
-        self._iz = iz + 3
-        if reach:
-            d: _Vec = (ax - px, ay - py, az - pz)
-            mag = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            along = max(0.0, (vi[0] * d[0] + vi[1] * d[1] + vi[2] * d[2]) / mag) if mag else 0.0
-            T = max(p.submovement_s, 2.0 * mag / (along + 0.5 * p.speed_mm_s))
-            sd = p.sdn_coef * mag  # Harris & Wolpert 1998: SD grows with the command
-            de: _Vec = (d[0] + sd * zs[iz], d[1] + sd * zs[iz + 1], d[2] + sd * zs[iz + 2])
-            v1: _Vec = (0.0, 0.0, 0.0)
-            v1e: _Vec = v1
-        else:
-            L = p.lookahead_s
-            v1 = ((ax - px) / L, (ay - py) / L, (az - pz) / L)
-            sd = p.sdn_coef * math.sqrt(v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2])
-            v1e = (v1[0] + sd * zs[iz], v1[1] + sd * zs[iz + 1], v1[2] + sd * zs[iz + 2])
-            T = p.submovement_s
-            h = 0.5 * T  # displacement of a smooth velocity change over T
-            d = (h * (vi[0] + v1[0]), h * (vi[1] + v1[1]), h * (vi[2] + v1[2]))
-            de = (h * (vx[0] + v1e[0]), h * (vx[1] + v1e[1]), h * (vx[2] + v1e[2]))
-        self._pi = ((hx, hy, hz), d, v1, _quintic3(d, vi, ai, v1, T))
-        self._pe = (xe, de, v1e, _quintic3(de, vx, ax_, v1e, T))
-        self._T = T
-        self._t_on = t
-        self._reach = reach
-        self._t_last = t
-        if self._n_onsets < len(self._onsets):
-            self._onsets[self._n_onsets] = t
-            self._n_onsets += 1
+        K = kernels()
+        if not K.noise_ok(self._si, self._noise):
+            self.ensure_noise()
+        return np.array(
+            K.read(float(t_s), float(x), float(y), float(z), *self.state), dtype=np.float64
+        )
 
     def close(self) -> None:
         """Nothing to release."""
         self._ready = False
-
-
-_Vec = tuple[float, float, float]
-_Coef = tuple[float, float, float, float, float]
-_Plan = tuple[_Vec, _Vec, _Vec, tuple[_Coef, _Coef, _Coef]]
-
-
-def _quintic3(d: _Vec, v0: _Vec, a0: _Vec, v1: _Vec, T: float) -> tuple[_Coef, _Coef, _Coef]:
-    """Per-axis :func:`_quintic` coefficients."""
-    return (
-        _quintic(d[0], v0[0], a0[0], v1[0], T),
-        _quintic(d[1], v0[1], a0[1], v1[1], T),
-        _quintic(d[2], v0[2], a0[2], v1[2], T),
-    )
-
-
-def _plan_pos(plan: _Plan, tau: float, T: float) -> _Vec:
-    """Position of a plan ``tau`` seconds after its onset [mm]."""
-    h0, D, ve, (cx, cy, cz) = plan
-    if tau < T:
-        s = tau / T
-        return (
-            h0[0] + s * (cx[0] + s * (cx[1] + s * (cx[2] + s * (cx[3] + s * cx[4])))),
-            h0[1] + s * (cy[0] + s * (cy[1] + s * (cy[2] + s * (cy[3] + s * cy[4])))),
-            h0[2] + s * (cz[0] + s * (cz[1] + s * (cz[2] + s * (cz[3] + s * cz[4])))),
-        )
-    r = tau - T
-    return h0[0] + D[0] + ve[0] * r, h0[1] + D[1] + ve[1] * r, h0[2] + D[2] + ve[2] * r
-
-
-def _plan_state(plan: _Plan, tau: float, T: float) -> tuple[_Vec, _Vec]:
-    """Velocity [mm/s] and acceleration [mm/s^2] of a plan ``tau`` seconds after its onset."""
-    _, _, ve, coef = plan
-    if tau >= T:
-        return ve, (0.0, 0.0, 0.0)
-    s = tau / T
-    v = [(c[0] + s * (2 * c[1] + s * (3 * c[2] + s * (4 * c[3] + s * 5 * c[4])))) / T
-         for c in coef]  # fmt: skip
-    a = [(2 * c[1] + s * (6 * c[2] + s * (12 * c[3] + s * 20 * c[4]))) / (T * T)
-         for c in coef]  # fmt: skip
-    return (v[0], v[1], v[2]), (a[0], a[1], a[2])
-
-
-def _seg_d2(
-    j: int, px: float, py: float, pz: float,
-    X: list[float], Y: list[float], Z: list[float],
-    DX: list[float], DY: list[float], DZ: list[float], IL2: list[float],
-) -> tuple[float, float]:  # fmt: skip
-    """Squared distance from p to segment j and the projection parameter u in [0, 1]."""
-    ax, ay, az = px - X[j], py - Y[j], pz - Z[j]
-    dx, dy, dz = DX[j], DY[j], DZ[j]
-    u = (ax * dx + ay * dy + az * dz) * IL2[j]
-    u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-    ex, ey, ez = ax - u * dx, ay - u * dy, az - u * dz
-    return ex * ex + ey * ey + ez * ez, u

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cosurg.errors import RobotError
-from cosurg.robot.psm import N_JOINTS, IKResult, PSMKinematics, forward
+from cosurg.robot.psm import N_JOINTS, IKResult, PSMKinematics, forward, kernels
 
 FloatArray = NDArray[np.float64]
 
@@ -43,11 +43,10 @@ def rate_limit(q_from: FloatArray, q_to: FloatArray, max_step: FloatArray) -> Fl
     Returns:
         (n,) new joints.
     """
-    delta = q_to - q_from
-    ratio = float(np.max(np.abs(delta) / max_step))
-    if ratio <= 1.0:
-        return q_to.copy()
-    return q_from + delta / ratio
+    out = np.empty(q_from.shape)
+    args = (q_from, q_to, max_step)
+    kernels().rate_limit(*(np.ascontiguousarray(a, dtype=np.float64) for a in args), out)
+    return out
 
 
 def _log_so3(R: FloatArray) -> FloatArray:

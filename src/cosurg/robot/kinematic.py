@@ -1,7 +1,10 @@
-"""The default backend: perfect tracking of the rate-limited setpoint, pure NumPy.
+"""The default backend: perfect tracking of the rate-limited setpoint.
 
 The joints are the setpoint: each ``step(dt)`` moves them toward the goal at
-no more than the joint speed limits. No dynamics, no noise; deterministic.
+no more than the joint speed limits. No dynamics, no noise; deterministic. Its
+maths (IK, FK, rate limit) are the compiled kernels of :mod:`cosurg.robot._kernels`,
+which the compiled task tick (:mod:`cosurg.task._trial_kernel`) also runs on this
+backend's goal and setpoint arrays.
 """
 
 from __future__ import annotations

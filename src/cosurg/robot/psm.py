@@ -31,8 +31,8 @@ their own limit.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import NamedTuple
 
 import numpy as np
@@ -156,9 +156,9 @@ def frames(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
 def forward(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     """Forward kinematics, batched.
 
-    A single (6,) configuration takes a closed-form scalar path (the same
-    frame algebra as :func:`inverse_unclamped`, about 5x faster than the DH
-    chain); batches use :func:`frames`. Tests check the two agree.
+    A single (6,) configuration takes the compiled closed form
+    (:func:`cosurg.robot._kernels.fk`, the frame algebra of the IK); batches use the DH
+    chain of :func:`frames`. Tests check the two agree.
 
     Args:
         q: (..., 6) joint positions.
@@ -170,28 +170,8 @@ def forward(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (N_JOINTS,):
         return frames(q, tip_offset_m)[..., N_JOINTS, :, :]
-    q1, q2, q3, q4, q5, q6 = q.tolist()
-    c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-    c4, s4, c5, s5 = math.cos(q4), math.sin(q4), math.cos(q5), math.sin(q5)
-    c6, s6 = math.cos(q6), math.sin(q6)
-    x3 = (-s1 * s2, -c2, c1 * s2)
-    y3 = (-c1, 0.0, -s1)
-    z3 = (c2 * s1, -s2, -c2 * c1)
-    # Frame 5 in frame 3: x5 = (c4 s5, s4 s5, c5), z5 = (-s4, c4, 0), y5 = z5 x x5.
-    f5 = ((c4 * s5, s4 * s5, c5), (c4 * c5, s4 * c5, -s5), (-s4, c4, 0.0))
-    x5, y5, z5 = (tuple(f[0] * x3[i] + f[1] * y3[i] + f[2] * z3[i] for i in range(3)) for f in f5)
-    # Frame 6 in frame 5: x6 = (s6, 0, c6), y6 = (c6, 0, -s6), z6 = y5.
-    x6 = tuple(s6 * x5[i] + c6 * z5[i] for i in range(3))
-    y6 = tuple(c6 * x5[i] - s6 * z5[i] for i in range(3))
-    r = q3 + _D_SHAFT_END
     out = np.empty((4, 4))
-    # R_6_tip: x_tip = -z6, y_tip = -x6, z_tip = y6; the tip is tip_offset_m along y6.
-    for i in range(3):
-        out[i, 0] = -y5[i]
-        out[i, 1] = -x6[i]
-        out[i, 2] = y6[i]
-        out[i, 3] = r * z3[i] + _A5 * x5[i] + tip_offset_m * y6[i]
-    out[3] = (0.0, 0.0, 0.0, 1.0)
+    kernels().fk(np.ascontiguousarray(q), float(tip_offset_m), out)
     return out
 
 
@@ -219,8 +199,19 @@ def jacobian(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
 
 _D_SHAFT_END = float(_DH_OFFSET[2] + _DH_D[3])  # -0.0156 m: shaft end is at q3 + this
 _A5 = float(_DH_A[5])
-_I3 = np.eye(3)
-_TWO_PI = 2 * math.pi
+
+_kernels: ModuleType | None = None
+
+
+def kernels() -> ModuleType:
+    """``cosurg.robot._kernels``, imported on first use (it imports numba)."""
+    global _kernels
+    if _kernels is None:
+        from cosurg.robot import _kernels as module
+
+        assert module.D_SHAFT_END == _D_SHAFT_END and module.A5 == _A5
+        _kernels = module
+    return _kernels
 
 
 def inverse_unclamped(
@@ -234,9 +225,7 @@ def inverse_unclamped(
     from the direction of p5 (the shaft passes through the RCM), q3 from its
     distance, and q4..q6 from the orientation of the wrist relative to frame 3.
     Solutions have cos(q2) > 0 and cos(q5) > 0, as the joint limits require.
-
-    Scalar code (``math`` on floats): one pose costs about 10 us, which the
-    control loop needs; batches loop over it.
+    Compiled: :func:`cosurg.robot._kernels.ik`.
 
     Args:
         T_base_tip: (4, 4) finite target pose [m] with a proper rotation.
@@ -248,49 +237,10 @@ def inverse_unclamped(
         (6,) joints, or None when the target is degenerate (on the RCM, or a
         wrist-yaw axis through the RCM).
     """
-    (r00, _, r02, px), (r10, _, r12, py), (r20, _, r22, pz), _ = T_base_tip.tolist()
-    # R_6_tip gives z6 = -x_tip and y6 = z_tip.
-    z6x, z6y, z6z = -r00, -r10, -r20
-    off = tip_offset_m
-    p6x, p6y, p6z = px - off * r02, py - off * r12, pz - off * r22
-    h = p6x * z6x + p6y * z6y + p6z * z6z
-    vx, vy, vz = p6x - h * z6x, p6y - h * z6y, p6z - h * z6z
-    nv = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if not nv > 1e-9:
-        return None
-    k = _A5 / nv
-    x, y, z = p6x - k * vx, p6y - k * vy, p6z - k * vz  # p5, end of the shaft
-    r = math.sqrt(x * x + y * y + z * z)
-    if not r > 1e-9:
-        return None
-    # Shaft axis z3 = (cos q2 sin q1, -sin q2, -cos q2 cos q1) points at p5.
-    q1 = math.atan2(x, -z)
-    q2 = math.atan2(-y, math.hypot(x, z))
-    q3 = r - _D_SHAFT_END
-    c1, s1, c2, s2 = math.cos(q1), math.sin(q1), math.cos(q2), math.sin(q2)
-    x3 = (-s1 * s2, -c2, c1 * s2)
-    y3 = (-c1, 0.0, -s1)
-    z3 = (c2 * s1, -s2, -c2 * c1)
-    # z6 in frame 3 = (cos q5 cos q4, cos q5 sin q4, -sin q5).
-    a = x3[0] * z6x + x3[1] * z6y + x3[2] * z6z
-    b = y3[0] * z6x + y3[2] * z6z
-    c = z3[0] * z6x + z3[1] * z6y + z3[2] * z6z
-    q4 = math.atan2(b, a)
-    q5 = math.atan2(-c, math.hypot(a, b))
-    # In frame 5, y6 = z_tip = (cos q6, 0, -sin q6); in frame 3,
-    # x5 = (c4 s5, s4 s5, c5) and z5 = (-s4, c4, 0).
-    c4, s4, c5, s5 = math.cos(q4), math.sin(q4), math.cos(q5), math.sin(q5)
-    zx = [r02, r12, r22]
-    dx3 = x3[0] * zx[0] + x3[1] * zx[1] + x3[2] * zx[2]
-    dy3 = y3[0] * zx[0] + y3[2] * zx[2]
-    dz3 = z3[0] * zx[0] + z3[1] * zx[1] + z3[2] * zx[2]
-    q6 = math.atan2(s4 * dx3 - c4 * dy3, c4 * s5 * dx3 + s4 * s5 * dy3 + c5 * dz3)
-    q4 += _TWO_PI * round((q4_ref - q4) / _TWO_PI)
-    if q4 > _Q_HI[3]:
-        q4 -= _TWO_PI
-    elif q4 < _Q_LO[3]:
-        q4 += _TWO_PI
-    return np.array([q1, q2, q3, q4, q5, q6])
+    out = np.empty(N_JOINTS)
+    T = np.ascontiguousarray(T_base_tip, dtype=np.float64)
+    ok = kernels().ik(T, float(q4_ref), float(tip_offset_m), _Q_LO[3], _Q_HI[3], out)
+    return out if ok else None
 
 
 @dataclass(frozen=True)
@@ -311,6 +261,7 @@ class PSMKinematics:
     q_home: tuple[float, ...] = (0.0, 0.0, 0.10, 0.0, 0.0, 0.0)
     tip_offset_m: float = JAW_TIP_M
     _cmd_lo: FloatArray = field(init=False, repr=False, compare=False)
+    _home: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.safe_distance_m < _Q_HI[2] + _D_SHAFT_END):
@@ -323,9 +274,10 @@ class PSMKinematics:
         lo = _Q_LO.copy()
         lo[2] = max(lo[2], self.safe_distance_m - _D_SHAFT_END)
         object.__setattr__(self, "_cmd_lo", lo)
-        q = np.asarray(self.q_home, float)
+        q = np.array(self.q_home, float)
         if q.shape != (N_JOINTS,) or np.any(q < lo) or np.any(q > _Q_HI):
             raise RobotError(f"q_home: expected 6 joints within the command limits, got {q}")
+        object.__setattr__(self, "_home", q)
 
     @property
     def joint_limits(self) -> tuple[FloatArray, FloatArray]:
@@ -378,24 +330,25 @@ class PSMKinematics:
         Returns:
             IKResult with finite ``q`` within :attr:`command_limits`.
         """
-        q_ref_arr = np.asarray(self.q_home if q_ref is None else q_ref, dtype=np.float64)
+        q_ref_arr = np.ascontiguousarray(self.q_home if q_ref is None else q_ref, dtype=np.float64)
         if q_ref_arr.shape != (N_JOINTS,):
             raise RobotError(f"q_ref: expected shape (6,), got {q_ref_arr.shape}")
-        if not np.isfinite(q_ref_arr).all():
-            q_ref_arr = np.asarray(self.q_home, dtype=np.float64)
-        q_ref_arr = np.clip(q_ref_arr, self._cmd_lo, _Q_HI)
-        T = np.asarray(T_base_tip, dtype=np.float64)
+        T = np.ascontiguousarray(T_base_tip, dtype=np.float64)
         if T.shape != (4, 4):
             raise RobotError(f"T_base_tip: expected a (4, 4) pose, got shape {T.shape}")
-        if not np.isfinite(T).all():
-            return IKResult(q_ref_arr, True, "non-finite target: kept current joints")
-        R = T[:3, :3]
-        if np.abs(R.T @ R - _I3).max() > 1e-6 or np.linalg.det(R) < 0:
-            return IKResult(q_ref_arr, True, "target rotation is not a rotation: kept current")
-        q = inverse_unclamped(T, float(q_ref_arr[3]), self.tip_offset_m)
-        if q is None:
-            return IKResult(q_ref_arr, True, "degenerate target (on the RCM): kept current")
-        return self.clamp(q, T)
+        out, q = np.empty(N_JOINTS), np.empty(N_JOINTS)
+        code, hit = kernels().solve(
+            T,
+            q_ref_arr,
+            self._home,
+            self._cmd_lo,
+            _Q_HI,
+            float(self.tip_offset_m),
+            out,
+            q,
+            np.empty((4, 4)),
+        )
+        return self._result(out, q, code, hit)
 
     def clamp(self, q: ArrayLike, T_target: FloatArray | None = None) -> IKResult:
         """Clamp joints (6,) to the command limits and report which limits were hit.
@@ -405,20 +358,33 @@ class PSMKinematics:
             T_target: (4, 4) pose the joints were solved for; when given, the
                 result is also marked clamped if FK(q) misses it.
         """
-        q = np.asarray(q, dtype=np.float64)
-        qc = np.clip(q, self._cmd_lo, _Q_HI)
-        hit = qc != q
-        if hit.any():
-            names = ", ".join(JOINT_NAMES[i] for i in np.flatnonzero(hit))
-            if q[2] < self._cmd_lo[2]:
+        qa = np.ascontiguousarray(q, dtype=np.float64)
+        work = np.empty((4, 4))
+        T = work if T_target is None else np.ascontiguousarray(T_target, dtype=np.float64)
+        out = np.empty(N_JOINTS)
+        code, hit = kernels().clamp(
+            qa, self._cmd_lo, _Q_HI, T, T_target is not None, float(self.tip_offset_m), out, work
+        )
+        return self._result(out, qa, code, hit)
+
+    def _result(self, q: FloatArray, q_solved: FloatArray, code: int, hit: int) -> IKResult:
+        """IKResult of a kernel's (code, hit) for joints ``q`` solved as ``q_solved``."""
+        if code == 0:
+            return IKResult(q, False, "")
+        if code == 4:  # LIMITS
+            names = ", ".join(JOINT_NAMES[i] for i in range(N_JOINTS) if hit >> i & 1)
+            if q_solved[2] < self._cmd_lo[2]:
                 names += f" (insertion below the {self.safe_distance_m * 1e3:g} mm safe distance)"
-            return IKResult(qc, True, f"joint limits: {names}")
-        if (
-            T_target is not None
-            and np.abs(forward(qc, self.tip_offset_m) - T_target).max() > _POSE_TOL
-        ):
-            return IKResult(qc, True, "pose not reachable with the wrist solution in limits")
-        return IKResult(qc, False, "")
+            return IKResult(q, True, f"joint limits: {names}")
+        return IKResult(q, True, _REASONS[code])
+
+
+_REASONS = {
+    1: "non-finite target: kept current joints",
+    2: "target rotation is not a rotation: kept current",
+    3: "degenerate target (on the RCM): kept current",
+    5: "pose not reachable with the wrist solution in limits",
+}
 
 
 def _check_q(q: ArrayLike) -> FloatArray:

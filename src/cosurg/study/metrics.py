@@ -24,11 +24,12 @@ Reference: S. Balasubramanian, A. Melendez-Calderon, A. Roby-Brami, E. Burdet,
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from cosurg.errors import ConfigError, DataError
 from cosurg.validate import as_point_mm, as_points_mm
@@ -48,10 +49,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-# Sample-segment pairs handled at once by distance_to_polyline: a few (pairs,) float64
-# temporaries of 512 kB stay in cache (5x faster than one big (N, M, 3) block).
-_CHUNK_PAIRS = 1 << 16
 
 
 class PathError(NamedTuple):
@@ -120,7 +117,8 @@ def _positive(name: str, value: float) -> float:
 def distance_to_polyline(points: ArrayLike, polyline: ArrayLike) -> FloatArray:
     """Euclidean distance from each point to the nearest point of a polyline.
 
-    Exact (segments, not vertices), vectorised in chunks of sample-segment pairs.
+    Exact (segments, not vertices): compiled, skipping blocks of segments that cannot
+    hold the minimum (:mod:`cosurg.study._metric_kernels`).
 
     Args:
         points: (N, 3) points [mm].
@@ -133,27 +131,14 @@ def distance_to_polyline(points: ArrayLike, polyline: ArrayLike) -> FloatArray:
     ref = _positions("reference", polyline)
     if ref.shape[0] == 1:
         ref = np.vstack([ref, ref])
-    a = ref[:-1]
+    a = np.ascontiguousarray(ref[:-1])
     ab = ref[1:] - a
     len2 = np.einsum("sk,sk->s", ab, ab)
     inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
     out = np.empty(p.shape[0])
-    step = max(1, _CHUNK_PAIRS // a.shape[0])
-    for lo in range(0, p.shape[0], step):
-        q = p[lo : lo + step]
-        # Per component on (c, S) arrays: q - a, then the clamped projection u, then |r|².
-        d = [q[:, None, k] - a[None, :, k] for k in range(3)]
-        u = d[0] * ab[:, 0]
-        u += d[1] * ab[:, 1]
-        u += d[2] * ab[:, 2]
-        u *= inv_len2
-        np.clip(u, 0.0, 1.0, out=u)
-        for k in range(3):
-            d[k] -= u * ab[:, k]
-            d[k] *= d[k]
-        d[0] += d[1]
-        d[0] += d[2]
-        out[lo : lo + step] = np.sqrt(d[0].min(axis=1))
+    from cosurg.study._metric_kernels import distance_to_segments
+
+    distance_to_segments(np.ascontiguousarray(p), a, ab, inv_len2, out)
     return out
 
 
@@ -280,9 +265,8 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = None, order:
             raise ConfigError(f"lowpass_hz: expected < fs/2 = {0.5 * fs:g} Hz, got {fc:g}")
         if order < 1:
             raise ConfigError(f"order: expected >= 1, got {order}")
-        sos = butter(order, fc, fs=fs, output="sos")
         padlen = min(v.shape[0] - 1, int(np.ceil(3.0 * fs / fc)))
-        v = sosfiltfilt(sos, v, padtype="even", padlen=padlen)
+        v = _filtfilt_even(order, fc, fs, v, padlen)
     v_peak = float(np.max(np.abs(v)))
     if v_peak == 0.0:
         raise UndefinedMetricError(
@@ -294,6 +278,26 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = None, order:
     if jerk_int == 0.0:
         raise UndefinedMetricError("speed: constant profile, LDLJ is undefined (zero jerk)")
     return float(-np.log(duration**3 / v_peak**2 * jerk_int))
+
+
+@functools.lru_cache(maxsize=16)
+def _butter_sos(order: int, fc: float, fs: float) -> tuple[FloatArray, FloatArray]:
+    """(sos, sosfilt_zi(sos)) of a low-pass Butterworth, designed once per setting."""
+    sos: FloatArray = butter(order, fc, fs=fs, output="sos")
+    zi: FloatArray = sosfilt_zi(sos)
+    return sos, zi
+
+
+def _filtfilt_even(order: int, fc: float, fs: float, v: FloatArray, padlen: int) -> FloatArray:
+    """``sosfiltfilt(sos, v, padtype="even", padlen=padlen)``, step for step, with the
+    filter and its initial state designed once (:func:`_butter_sos`)."""
+    sos, zi = _butter_sos(order, fc, fs)
+    sos, zi = sos.copy(), zi.copy()  # sosfilt wants writeable arrays
+    ext = np.concatenate((v[padlen:0:-1], v, v[-2 : -(padlen + 2) : -1])) if padlen > 0 else v
+    y, _ = sosfilt(sos, ext, zi=zi * ext[0])
+    y, _ = sosfilt(sos, y[::-1], zi=zi * y[-1])
+    y = y[::-1]
+    return y[padlen:-padlen] if padlen > 0 else y
 
 
 def sparc(
@@ -370,14 +374,10 @@ def prediction_error(predicted: ArrayLike, positions: ArrayLike) -> float:
     n = real.shape[0]
     if pred.ndim != 3 or pred.shape[0] != n or pred.shape[2] != 3:
         raise DataError(f"predicted: expected shape ({n}, K, 3), got {pred.shape}")
-    k = pred.shape[1]
-    target = np.arange(n)[:, None] + np.arange(1, k + 1)[None, :]  # (N, K) sample index
-    inside = target < n
-    err = np.linalg.norm(pred - real[np.minimum(target, n - 1)], axis=2)
-    valid = inside & np.isfinite(err)
-    if not np.any(valid):
-        return float("nan")
-    return float(np.mean(err[valid]))
+    from cosurg.study._metric_kernels import prediction_error_sum
+
+    total, count = prediction_error_sum(np.ascontiguousarray(pred), np.ascontiguousarray(real))
+    return total / count if count else float("nan")
 
 
 def alpha_stats(alpha: ArrayLike, rule_index: ArrayLike, t: ArrayLike) -> AlphaStats:

@@ -10,6 +10,11 @@ does (:func:`~cosurg.study.inputs.compute_stats`,
 :func:`~cosurg.study.findings.evaluate_findings`). Its trial rows equal the full
 recording's ``trials`` rows for the same configuration, trial by trial.
 
+Speed: the trials run in the compiled trial loop (:mod:`cosurg.task._trial_kernel`, as
+the full recording does), and each process keeps the task of every (configuration,
+path, mode, disturbance) it has run (:func:`_task`), so a sweep's studies do not
+rebuild them; every trial starts with the task's full reset.
+
 The learned paths are an input (:class:`StudyTask.paths`): a sweep learns them once
 per point (IRL cached by input hash, :func:`cosurg.study.paths.learn_paths`), as a lab
 plans its paths once and then recruits participants, so the IRL findings are the
@@ -20,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -36,6 +42,7 @@ from cosurg.study.stats import MetricSummary
 if TYPE_CHECKING:
     from cosurg.operators import ParticipantParams
     from cosurg.study.paths import LearnedPath
+    from cosurg.task.trajectory_follow import TaskConfig, TrajectoryFollowTask, TrialSpec
 
 __all__ = [
     "ParticipantModel",
@@ -127,7 +134,7 @@ def run_summary_trial(
 ) -> dict[str, Any]:
     """One trial, as ``run_study`` runs it, reduced to its design and outcome columns."""
     from cosurg.operators import SimulatedParticipant
-    from cosurg.task.trajectory_follow import TrialSpec, run_trial
+    from cosurg.task.trajectory_follow import TrialSpec, run_trial_on
 
     task_config = config.task_config
     shown = task_config.shown_path(path.reference_mm, path.planned_mm)
@@ -140,12 +147,45 @@ def run_summary_trial(
     )
     device = SimulatedParticipant(params)
     try:
-        record = run_trial(spec, device, task_config)
+        record = run_trial_on(_task(spec, task_config), spec, device)
     finally:
         device.close()
     row = asdict(plan)
     row.update(trial_outcome(record, shown, task_config, ldlj_lowpass_hz=config.ldlj_lowpass_hz))
     return row
+
+
+_TASKS: OrderedDict[tuple[Any, ...], TrajectoryFollowTask] = OrderedDict()
+_MAX_TASKS = 24  # a study's (path, mode, disturbance) cells; ~1.7 MB each
+
+
+def _task(spec: TrialSpec, task_config: TaskConfig) -> TrajectoryFollowTask:
+    """A task for the spec's paths, mode and disturbance, built once per process.
+
+    Tasks are kept by their inputs (the configuration and the paths' bytes), so the
+    studies of a sweep point reuse them; every trial starts with a full reset.
+    """
+    from cosurg.task.trajectory_follow import TrajectoryFollowTask
+
+    ref, plan = spec.reference_mm, spec.planned_mm
+    key = (
+        task_config,
+        spec.mode,
+        spec.disturbance,
+        ref.shape,
+        ref.tobytes(),
+        plan.shape,
+        plan.tobytes(),
+    )
+    task = _TASKS.get(key)
+    if task is None:
+        task = TrajectoryFollowTask(ref, plan, spec.mode, spec.disturbance, task_config)
+        _TASKS[key] = task
+        if len(_TASKS) > _MAX_TASKS:
+            _TASKS.popitem(last=False)[1].close()
+    else:
+        _TASKS.move_to_end(key)
+    return task
 
 
 def _cliff(ms: MetricSummary | None, better: str, other: str, lower: bool) -> float:

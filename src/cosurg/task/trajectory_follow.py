@@ -27,6 +27,14 @@ controller's quantities, the command, and ``measured[k]`` / ``q[k]``, the tool
 *after* the robot's step, i.e. at t_k + period_s (the position the operator sees
 at tick k + 1). So ``completion_time_s = t[n - 1] + period_s``.
 
+Compiled: with the kinematic backend and a controller that runs compiled (the LMS
+predictor, ``none | simple | auto``), :meth:`TrajectoryFollowTask.tick` is one call of
+:func:`cosurg.task._trial_kernel.task_tick`, and :func:`run_trial` with a
+:class:`~cosurg.operators.SimulatedParticipant` runs the whole trial in the compiled
+loop (:func:`~cosurg.task._trial_kernel.run_ticks`). Both call the same compiled maths
+as the objects' methods, which the Python tick uses for other backends and devices;
+tests check that the two give the same records bit for bit.
+
 Seeds: ``TrialSpec.seed`` is split with ``np.random.SeedSequence(seed).spawn(2)``
 into the stream that draws the disturbance direction and the seed passed to the
 device's ``reset`` (unless ``TrialSpec.device_seed`` is given), so the two are
@@ -50,6 +58,7 @@ from cosurg.control.prediction import LMSConfig, LMSPredictor
 from cosurg.control.shared import SharedControlConfig, SharedController
 from cosurg.errors import ConfigError, RobotError
 from cosurg.operators.base import InputDevice
+from cosurg.operators.simulated import SimulatedParticipant
 from cosurg.planning.polyline import Polyline
 from cosurg.planning.potential_field import FieldConfig, PotentialField
 from cosurg.robot.base import RobotBackend
@@ -372,6 +381,74 @@ class TrajectoryFollowTask:
         self._k = 0
         self.done = True
         self.success = False
+        self._task_par = np.zeros(10)
+        self._compiled: tuple[object, ...] | None = self._compiled_args()
+
+    def _compiled_args(self) -> tuple[object, ...] | None:
+        """The compiled tick's arguments after the hand and k (None: not available).
+
+        Available for the kinematic backend (exactly :class:`KinematicPSM`) with a
+        controller whose prediction and arbitration are compiled; the arrays are the
+        objects' own state, which the compiled tick advances in place.
+        """
+        from cosurg.robot.kinematic import KinematicPSM
+        from cosurg.robot.psm import _Q_HI
+
+        ctrl, robot = self.controller, self.robot
+        if type(robot) is not KinematicPSM or not ctrl.compiled:
+            return None
+        kin = robot.kinematics
+        frame = np.ascontiguousarray(self.frame.T_base_task[:3, :4])
+        return (
+            self._task_par,
+            *ctrl._step_args,
+            robot._goal,
+            robot._setpoint,
+            kin._home,
+            kin._cmd_lo,
+            _Q_HI,
+            robot._qdot_max * self._period,
+            self._pose,
+            np.zeros(6),
+            np.zeros(6),
+            np.zeros((4, 4)),
+            frame,
+            self._tool,
+            self._t,
+            self._hand,
+            self._pred,
+            self._pred_hand,
+            self._u_a,
+            self._alpha,
+            self._rule,
+            self._cmd,
+            self._meas,
+            self._q,
+            self._clamped,
+            self._held,
+        )
+
+    def _compiled_ready(self) -> bool:
+        """Whether the next tick can run compiled (nothing set from outside the tick)."""
+        robot = self.robot
+        return (
+            self._compiled is not None
+            and self.controller.compiled
+            and robot._move is None
+            and robot._jaw_goal == robot._jaw_setpoint
+            and not robot.closed
+        )
+
+    def _end_compiled(self, k: int, status: int) -> bool:
+        """State after compiled ticks up to k (status: running, success, time limit)."""
+        robot = self.robot
+        for _ in range(k - self._k):
+            robot._time_s += self._period
+        self.controller.t = (k - 1) * self._period
+        self._k = k
+        self.success = status == 1
+        self.done = status != 0
+        return self.done
 
     @property
     def n_ticks(self) -> int:
@@ -395,6 +472,10 @@ class TrajectoryFollowTask:
         d = disturbance_vector(rng, self.config.disturbance_mm)
         self._disturbance_vector[:] = d if self.disturbance else 0.0
         self._d = tuple(self._disturbance_vector.tolist())
+        self._task_par[:] = (
+            self._period, self._k_dist, *self._d, self._r2, self._tx, self._ty, self._tz,
+            float(self.robot.kinematics.tip_offset_m),
+        )  # fmt: skip
         self._device_seed = device_seed
         self.robot.reset(self._q_start)
         self.controller.reset(self.start_mm, hand_mm)
@@ -423,6 +504,12 @@ class TrajectoryFollowTask:
             hx, hy, hz = hand_mm.tolist()
         else:
             hx, hy, hz = (float(v) for v in hand_mm)
+        if not hold and self._compiled is not None and self._compiled_ready():
+            from cosurg.task._trial_kernel import task_tick
+
+            args = self._compiled
+            status = task_tick(float(hx), float(hy), float(hz), k, *args)  # type: ignore[arg-type]
+            return self._end_compiled(k + 1, status)
         if k >= self._k_dist:
             dx, dy, dz = self._d
             hx, hy, hz = hx + dx, hy + dy, hz + dz
@@ -521,19 +608,42 @@ def run_trial(
         spec.reference_mm, spec.planned_mm, spec.mode, spec.disturbance, config, robot
     )
     try:
-        _, derived = trial_seeds(spec.seed)
-        device_seed = derived if spec.device_seed is None else spec.device_seed
-        hand0 = device.reset(
-            spec.reference_mm, task.start_mm, task.target_mm, config.period_s, device_seed
-        )
-        task.reset(spec.seed, hand0, device_seed)
-        read, tick, tool, period = device.read, task.tick, task.tool_mm, config.period_s
-        k = 0
-        while not tick(read(k * period, tool)):
-            k += 1
-        return task.record()
+        return run_trial_on(task, spec, device)
     finally:
         task.close()
+
+
+def run_trial_on(task: TrajectoryFollowTask, spec: TrialSpec, device: InputDevice) -> TrialRecord:
+    """:func:`run_trial` on a task built for ``spec``'s paths, mode and disturbance.
+
+    A task can run any number of trials one after the other (each starts with
+    :meth:`TrajectoryFollowTask.reset`); reusing one saves building it per trial.
+    """
+    _, derived = trial_seeds(spec.seed)
+    device_seed = derived if spec.device_seed is None else spec.device_seed
+    period = task.config.period_s
+    hand0 = device.reset(spec.reference_mm, task.start_mm, task.target_mm, period, device_seed)
+    task.reset(spec.seed, hand0, device_seed)
+    if type(device) is SimulatedParticipant and task._compiled_ready():
+        _run_compiled(task, device)
+        return task.record()
+    read, tick, tool = device.read, task.tick, task.tool_mm
+    k = 0
+    while not tick(read(k * period, tool)):
+        k += 1
+    return task.record()
+
+
+def _run_compiled(task: TrajectoryFollowTask, device: SimulatedParticipant) -> None:
+    """The whole trial in the compiled loop (:func:`cosurg.task._trial_kernel.run_ticks`)."""
+    from cosurg.task._trial_kernel import run_ticks
+
+    assert task._compiled is not None
+    while True:
+        device.ensure_noise()  # the next block when the last one is used up
+        k, status = run_ticks(task.n_ticks, *device.state, *task._compiled)  # type: ignore[arg-type]
+        if task._end_compiled(k, status):
+            return
 
 
 @functools.cache

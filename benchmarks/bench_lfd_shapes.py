@@ -1,6 +1,6 @@
 """LfD on generated routes (issue 10): demo match and reproduction error per shape.
 
-    python benchmarks/bench_lfd_shapes.py [--family helix] [--algo deep]
+    python benchmarks/bench_lfd_shapes.py [--family helix] [--algo deep] [--joint [--seeds 3]]
 
 For every generated demonstration (:mod:`cosurg.demos.shapes`, length/distance
 ratios 1.3-7.6) and both algorithms, prints the demo match, whether the greedy
@@ -11,6 +11,14 @@ formulation (``IRLConfig.paper()``, cell-centre path) and the new defaults
 (reward scale from the demonstration, path fitted to it). Targets: match >= 0.95,
 reached, mean <= 0.3 mm, max <= 0.8 mm, up to ratio 6. Ends with the smallest
 ratio at which each algorithm fails, before and after.
+
+``--joint``: several demonstrations of one task from different starts
+(:func:`cosurg.demos.shapes.joint`, 2-3 per route, ``cosurg learn --joint``) on
+eight routes, over seeds: per run the demo match and ``reached`` of each
+demonstration from its own start, the updates and the CPU time, for deep IRL
+without the inward slope (``IRLConfig(inward_slope=False)``, the exact gradient:
+"before"), with it (the defaults: "new"), and linear IRL. Target: every
+demonstration matched >= 0.95 and reached.
 """
 
 from __future__ import annotations
@@ -20,8 +28,18 @@ import time
 from dataclasses import dataclass
 
 from cosurg.demos import Demonstration
-from cosurg.demos.shapes import FAMILIES, family, ratio
-from cosurg.lfd import IRLConfig, learn, reproduction_error
+from cosurg.demos.shapes import (
+    FAMILIES,
+    family,
+    helix,
+    joint,
+    random_curve,
+    ratio,
+    spiral,
+    uturn,
+    zigzag,
+)
+from cosurg.lfd import IRLConfig, learn, learn_joint, reproduction_error
 from cosurg.planning import plan_path
 
 METHODS = {"old": (IRLConfig.paper(), False), "new": (IRLConfig(), True)}
@@ -99,11 +117,60 @@ def print_row(r: Row) -> None:
     )
 
 
+JOINT_METHODS = {
+    "deep before": ("deep", IRLConfig(inward_slope=False)),
+    "deep new": ("deep", IRLConfig()),
+    "linear": ("linear", IRLConfig()),
+}
+
+
+def joint_bases() -> list[Demonstration]:
+    return [
+        uturn(10.0), uturn(25.0), uturn(40.0), helix(1.0), helix(2.0), spiral(1.5),
+        zigzag(3), random_curve(6.0, seed=5),
+    ]  # fmt: skip
+
+
+def run_joint(n_seeds: int) -> None:
+    """Joint learning on generated families: per run, each demonstration's match."""
+    print(f"\n{'route':<24} {'n':>2} {'seed':>4} {'method':>11} {'updates':>7} {'cpu':>6}  "
+          "match/reached per demonstration")  # fmt: skip
+    fails = dict.fromkeys(JOINT_METHODS, 0)
+    n_runs, cpu_all = 0, dict.fromkeys(JOINT_METHODS, 0.0)
+    for k, base in enumerate(joint_bases()):
+        for n in (2, 3):
+            demos = [d.positions for d in joint(base, n, seed=2 * k + n)]
+            for seed in range(n_seeds):
+                n_runs += 1
+                for method, (algo, cfg) in JOINT_METHODS.items():
+                    c0 = time.process_time()
+                    done = learn_joint(demos, algo, cfg, seed=seed)
+                    cpu = time.process_time() - c0
+                    cpu_all[method] += cpu
+                    per = [(s.demo_match, s.reached_target) for s in done.per_demo]
+                    ok = all(r and m >= 0.95 for m, r in per)
+                    fails[method] += not ok
+                    cells = " ".join(f"{m:.2f}{'' if r else '!'}" for m, r in per)
+                    print(f"{base.name:<24} {n:>2} {seed:>4} {method:>11} "
+                          f"{len(done.result.history):>7} {cpu:>5.2f}s  {cells}"
+                          f"{'' if ok else '  FAIL'}", flush=True)  # fmt: skip
+    print(f"\nruns with a demonstration not reproduced (match < 0.95 or not reached), of {n_runs}:")
+    for method in JOINT_METHODS:
+        print(f"  {method:>11}: {fails[method]}  (cpu {cpu_all[method]:.0f} s in all)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--family", choices=FAMILIES, action="append")
     ap.add_argument("--algo", choices=("deep", "linear"), action="append")
+    ap.add_argument("--joint", action="store_true", help="several demonstrations, --joint")
+    ap.add_argument("--seeds", type=int, default=3, help="--joint: net seeds per family")
     args = ap.parse_args()
+    if args.joint:
+        with open("/proc/loadavg") as f:
+            print("load average:", " ".join(f.read().split()[:3]))
+        run_joint(args.seeds)
+        return
     families = tuple(args.family or FAMILIES)
     algos = tuple(args.algo or ("deep", "linear"))
     with open("/proc/loadavg") as f:

@@ -50,29 +50,58 @@ all 34 cells after 11 updates. (The sampled estimator compares visitation
 Ziebart's unscaled gradient: its clipped table cannot saturate that way, and it
 stays the paper's comparison; both share the step cost and the automatic beta.
 
+Deep IRL at the tanh's bound: the inward slope. The shared layers (W2, W3, b3)
+take their gradient from every cell at once, and Adam moves them at its full step
+as long as the sign of that sum holds. Early on, the direction that lowers the
+~10^4 undemonstrated cells also lowers the demonstrated cells whose random hidden
+features point the same way; within ~5 updates some reach the bound (in float32,
+g = -1 exactly once z < -9), the slope ``1 - g**2`` is 0 there, and their own
+gradient, positive throughout, reaches no parameter. Their counterweight gone, the
+shared layers go on: measured on a 40 mm U-turn with an approach from another
+start (seed 1), the tanh's input z of the cut cells fell to -22..-32 in 40 updates,
+the first demonstration matched 0.09; on the issue's 25 mm U-turn with an approach
+15 mm away (seed 0), 0.12. The exact deep run therefore passes a gradient that
+points back inside (``dg * g < 0``) through the tanh with slope 1
+(``inward_slope``, :func:`cosurg.lfd.reward_net.backward`): a cell at the bound
+learns as fast as one at g = 0, while a push further out still meets the slope
+``1 - g**2``. It is the counterpart of the linear table's clip, which moves a
+clipped theta inward at the full step and not outward; the update is no longer the
+exact gradient, but has its sign on every cell. Measured on generated families of
+2-3 demonstrations from different starts (:func:`cosurg.demos.shapes.joint`; three
+sets of 8-10 routes, 22 shapes, 2-3 seeds: 120 runs): 28 failed without it (worst
+match 0.09-0.94), 2 with it (0.91, 0.94: a greedy choice that flips at a junction,
+next paragraph), none with it and the best checked reward (which alone left 6 of
+the first 48); linear IRL failed none of 52.
+
 Exact runs stop early when the greedy path has been the same, reached the target
-and matched ``stop_match`` of the demonstrated cells for ``patience`` updates.
-:meth:`IRLConfig.paper` is the earlier formulation (beta = 5, 40 updates, Adam
-0.05, no early stop, no projection) that the paper's rows are measured with.
-The soft values and E[mu] come from the compiled Gauss-Seidel solver
-(:class:`~cosurg.lfd.soft_vi.ExactSolver`); ``solver="numpy"`` is the reference.
+and matched ``stop_match`` of the demonstrated cells for ``patience`` updates, and
+return the reward they checked (not the one after the last update: with several
+demonstrations that one cut a demonstration, match 0.24 after a stop at 1.0). A run
+that does not stop returns the checked reward whose greedy paths were best (all
+reached, then the highest worst match; the latest of equals): where demonstrations
+meet, the greedy path of one of them can flip between two equally short ways into
+the junction every few updates (measured: match 0.51 <-> 0.96 for 60 updates on a
+2-turn helix with three starts) while E[mu] matches mu_D; the soft policy splits
+there and the greedy one follows whichever is ahead. :meth:`IRLConfig.paper` is the
+earlier formulation (beta = 5, 40 updates, Adam 0.05, no early stop, no projection,
+no inward slope) that the paper's rows are measured with. The soft values and E[mu]
+come from the compiled Gauss-Seidel solver (:class:`~cosurg.lfd.soft_vi.ExactSolver`);
+``solver="numpy"`` is the reference.
 
 Failure modes left. (1) Parts of a route that come within one cell of each other
 (``d = 1`` with ``j - i > 1``): no beta helps, the greedy path jumps across; at
 22^3 keep non-adjacent parts of a demonstration > 2 cells (~9 mm) apart or use a
 finer ``--grid``. Self-crossing loops are cut by :func:`~cosurg.lfd.mdp.discretise`
 for the same reason: a state is a cell, so a policy cannot pass one twice.
-(2) A demonstrated cell whose net output the shared layers drive to g = -1 learns
-slowly or not at all: its own gradient stays positive, but the ~10^4 other cells
-move W2, W3 and b3, and the tanh's slope and the cell's ReLUs pass it almost
-nothing once it is there. Measured: the 40 mm U-turn's apex sat at -1 for ~15
-updates (match 0.91) before it recovered (such runs take 30-40 updates); with
-``learn_joint`` on a 25 mm U-turn and an approach from 15 mm away (seed 0), the
-first demonstration's second cell went from 0 to -1 in 6 updates with a gradient
-of +12 on it throughout, and its greedy path took the shortcut (match 0.12).
-(3) Several demonstrations (:func:`cosurg.lfd.learn_joint`) whose routes run one
-cell apart or disagree: the mean visitation is learnt, and a greedy path mixes
-them or follows one of them.
+(2) Several demonstrations (:func:`cosurg.lfd.learn_joint`) whose routes run one
+cell apart, cross, or disagree: the mean visitation is learnt, and a greedy path
+mixes them or follows one of them. Measured with approaches that merge at a
+grazing angle (one cell beside the route for 3 cells): linear IRL failed 4 of 16
+(match 0.82-0.94, the greedy path swaps between the two parallel rows);
+:func:`~cosurg.demos.shapes.joint` keeps its approaches out of that case (a 45
+degree cone about the junction). (3) Deep runs take more updates than linear ones:
+on those families a median of 16-21 and up to the limit (80), linear 14-16 and at
+most 22; 0.4-3 s CPU a run.
 """
 
 from __future__ import annotations

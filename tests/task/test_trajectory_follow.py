@@ -374,3 +374,19 @@ def test_a_reused_task_runs_a_trial_as_a_fresh_one():
     again = run_trial_on(task, spec, SimulatedParticipant(params))
     assert np.array_equal(again.measured, fresh.measured)
     assert np.array_equal(again.alpha, fresh.alpha) and again.success == fresh.success
+
+
+def test_the_trial_kernel_cache_is_dropped_when_a_kernel_it_calls_changed(tmp_path, monkeypatch):
+    from cosurg.task import _trial_kernel as tk
+
+    monkeypatch.setattr(tk.run_ticks._cache, "_cache_path", str(tmp_path))
+    cached = tmp_path / "_trial_kernel.run_ticks-1.py311.nbi"
+    other = tmp_path / "_kernels.horizon-1.py311.nbi"
+    for f in (cached, other):
+        f.write_text("x")
+    (tmp_path / "_trial_kernel.deps").write_text("digest of older sources")
+    tk._drop_stale_cache()
+    assert not cached.exists() and other.exists()
+    cached.write_text("x")  # compiled again against the current sources: kept
+    tk._drop_stale_cache()
+    assert cached.exists()

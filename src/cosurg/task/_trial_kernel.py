@@ -12,9 +12,16 @@ measured tip (:func:`cosurg.robot._kernels.fk`) and the success test.
 as the device. Both call the same compiled functions as the Python objects do, so a
 trial gives the same numbers whichever path runs it; other backends, devices and
 policies take the Python tick, which calls the objects' methods.
+
+numba keys a cached function on its own source file only; this module's cache is
+dropped at import when the kernel modules it calls have changed
+(:func:`_drop_stale_cache`).
 """
 
 from __future__ import annotations
+
+import hashlib
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -130,3 +137,24 @@ def run_ticks(
         if status != RUNNING:
             return k, status
     return k, RUNNING
+
+
+def _drop_stale_cache() -> None:
+    """Delete this module's numba cache if the kernel modules it calls changed since it
+    was written (a digest of their sources is kept next to it)."""
+    sources = b"".join(Path(m.__file__ or "").read_bytes() for m in (C, P, R))
+    digest = hashlib.sha256(sources).hexdigest()
+    try:
+        cache_dir = Path(run_ticks._cache._cache_path)  # type: ignore[attr-defined]
+        stamp = cache_dir / "_trial_kernel.deps"
+        if stamp.is_file() and stamp.read_text() == digest:
+            return
+        for f in cache_dir.glob("_trial_kernel.*.nb[ic]"):
+            f.unlink(missing_ok=True)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except (OSError, AttributeError):  # no cache to keep fresh: numba compiles as needed
+        pass
+
+
+_drop_stale_cache()

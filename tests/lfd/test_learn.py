@@ -94,8 +94,13 @@ def test_summary_dict_keeps_the_json_keys_and_round_trips(mdp, bent):
     good = replace(s, reached_target=True, demo_match=0.95)
     assert good.ok and good.problems() == []
     bad = good.with_reproduction(1.5, 3.0)
-    assert not bad.ok and bad.problems() == ["reproduction error 1.50 mm > 1.0 mm (mean)"]
+    assert not bad.ok and bad.problems() == [
+        "reproduction error 3.00 mm > 1.0 mm (max; mean 1.50 mm)"
+    ]
     assert good.with_reproduction(0.2, 0.5).ok
+    corner = good.with_reproduction(0.26, 2.7)  # right on average, one corner cut by 2.7 mm
+    assert corner.problems() == ["reproduction error 2.70 mm > 1.0 mm (max; mean 0.26 mm)"]
+    assert not good.with_reproduction(0.2, float("nan")).ok
     assert replace(good, demo_match=0.85).problems() == ["demo_match 0.85 < 0.9"]
     assert d["return"] == s.paper_return
     back = IRLSummary.from_dict("linear", json.loads(json.dumps(d)))

@@ -18,8 +18,10 @@ if TYPE_CHECKING:
 
 OK_DEMO_MATCH = 0.9
 """Below this demo match, learning has failed (a warning, ``"ok": false``)."""
-OK_REPRO_MEAN_MM = 1.0
-"""Above this mean reproduction error [mm], learning has failed."""
+OK_REPRO_MAX_MM = 1.0
+"""Where the planned path lies further than this from the demonstration [mm], learning
+has failed (the largest distance, so a path that is right on average but cuts one
+corner by several millimetres is flagged too; the targets are 0.3 mean, 0.8 max)."""
 
 # Half-size of the start box of Sec. V-A: x, y over 10 mm and z over 17.5 mm [mm].
 PAPER_START_BOX_HALF_MM = (5.0, 5.0, 8.75)
@@ -114,12 +116,8 @@ class IRLSummary:
     def ok(self) -> bool:
         """Learning worked: the greedy path reaches the target, matches at least
         :data:`OK_DEMO_MATCH` of the demonstration, and (if measured) the planned path
-        lies within :data:`OK_REPRO_MEAN_MM` of it on average."""
-        return (
-            self.reached_target
-            and self.demo_match >= OK_DEMO_MATCH
-            and (self.repro_mean_mm is None or self.repro_mean_mm <= OK_REPRO_MEAN_MM)
-        )
+        lies within :data:`OK_REPRO_MAX_MM` of it everywhere."""
+        return not self.problems()
 
     def problems(self) -> list[str]:
         """Why :attr:`ok` is False, one phrase per failed criterion (empty if ok)."""
@@ -128,9 +126,10 @@ class IRLSummary:
             out.append("the greedy path does not reach the target")
         if self.demo_match < OK_DEMO_MATCH:
             out.append(f"demo_match {self.demo_match:.2f} < {OK_DEMO_MATCH}")
-        if self.repro_mean_mm is not None and self.repro_mean_mm > OK_REPRO_MEAN_MM:
+        if self.repro_max_mm is not None and not self.repro_max_mm <= OK_REPRO_MAX_MM:
             out.append(
-                f"reproduction error {self.repro_mean_mm:.2f} mm > {OK_REPRO_MEAN_MM} mm (mean)"
+                f"reproduction error {self.repro_max_mm:.2f} mm > {OK_REPRO_MAX_MM} mm (max; "
+                f"mean {self.repro_mean_mm:.2f} mm)"
             )
         return out
 

@@ -103,3 +103,18 @@ def prediction_error_sum(pred: FloatArray, real: FloatArray) -> tuple[float, int
                 total += e
                 count += 1
     return total, count
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def sosfilt(sos: FloatArray, x: FloatArray, zi: FloatArray, out: FloatArray) -> None:
+    """``scipy.signal.sosfilt(sos, x, zi=zi)[0]`` of a 1-D ``x`` into ``out`` (``zi`` is
+    updated): the cascade of direct-form-II-transposed biquads, in scipy's operation order."""
+    n_sec = sos.shape[0]
+    for n in range(x.shape[0]):
+        x_cur = x[n]
+        for s in range(n_sec):
+            x_new = sos[s, 0] * x_cur + zi[s, 0]
+            zi[s, 0] = sos[s, 1] * x_cur - sos[s, 4] * x_new + zi[s, 1]
+            zi[s, 1] = sos[s, 2] * x_cur - sos[s, 5] * x_new
+            x_cur = x_new
+        out[n] = x_cur

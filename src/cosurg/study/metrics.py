@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import butter, sosfilt, sosfilt_zi
+from scipy.signal import butter, sosfilt_zi
 
 from cosurg.errors import ConfigError, DataError
 from cosurg.validate import as_point_mm, as_points_mm
@@ -282,21 +282,28 @@ def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = None, order:
 
 @functools.lru_cache(maxsize=16)
 def _butter_sos(order: int, fc: float, fs: float) -> tuple[FloatArray, FloatArray]:
-    """(sos, sosfilt_zi(sos)) of a low-pass Butterworth, designed once per setting."""
+    """(sos, sosfilt_zi(sos)) of a low-pass Butterworth, designed once per setting
+    (read-only)."""
     sos: FloatArray = butter(order, fc, fs=fs, output="sos")
     zi: FloatArray = sosfilt_zi(sos)
+    for a in (sos, zi):
+        a.flags.writeable = False
     return sos, zi
 
 
 def _filtfilt_even(order: int, fc: float, fs: float, v: FloatArray, padlen: int) -> FloatArray:
     """``sosfiltfilt(sos, v, padtype="even", padlen=padlen)``, step for step, with the
-    filter and its initial state designed once (:func:`_butter_sos`)."""
+    filter and its initial state designed once (:func:`_butter_sos`) and the biquads
+    compiled (:func:`cosurg.study._metric_kernels.sosfilt`)."""
+    from cosurg.study._metric_kernels import sosfilt
+
     sos, zi = _butter_sos(order, fc, fs)
-    sos, zi = sos.copy(), zi.copy()  # sosfilt wants writeable arrays
     ext = np.concatenate((v[padlen:0:-1], v, v[-2 : -(padlen + 2) : -1])) if padlen > 0 else v
-    y, _ = sosfilt(sos, ext, zi=zi * ext[0])
-    y, _ = sosfilt(sos, y[::-1], zi=zi * y[-1])
-    y = y[::-1]
+    y = np.empty(ext.shape[0])
+    sosfilt(sos, np.ascontiguousarray(ext), zi * ext[0], y)
+    back = np.empty(ext.shape[0])
+    sosfilt(sos, y[::-1].copy(), zi * y[-1], back)
+    y = back[::-1]
     return y[padlen:-padlen] if padlen > 0 else y
 
 

@@ -55,7 +55,8 @@ def task_tick(
 ) -> int:  # fmt: skip
     """Tick k with the hand (hx, hy, hz) [mm]; returns RUNNING, SUCCESS or TIME_LIMIT.
 
-    ``task`` holds (period_s, k_dist, dx, dy, dz, r2, tx, ty, tz, tip offset); ``frame``
+    ``task`` holds (period_s, k_dist, dx, dy, dz, r2, tx, ty, tz, tip offset, the
+    robot's time_s, advanced by period_s as ``robot.step`` does); ``frame``
     (3, 4) is [R | t] of T_base_task (t in m); ``tool`` (3,) the measured tip [mm],
     updated.
     """
@@ -84,6 +85,7 @@ def task_tick(
     clamped_rec[k] = code != R.OK
     # robot.step(period): the setpoint moves toward the goal within the speed limits
     R.rate_limit(setpoint, goal, max_step, setpoint)
+    task[10] += period
     q_rec[k] = setpoint
     R.fk(setpoint, off, work)  # measured_cp, then TaskFrame.position_into
     mx = work[0, 3] - frame[0, 3]

@@ -381,7 +381,7 @@ class TrajectoryFollowTask:
         self._k = 0
         self.done = True
         self.success = False
-        self._task_par = np.zeros(10)
+        self._task_par = np.zeros(11)
         self._compiled: tuple[object, ...] | None = self._compiled_args()
 
     def _compiled_args(self) -> tuple[object, ...] | None:
@@ -441,9 +441,7 @@ class TrajectoryFollowTask:
 
     def _end_compiled(self, k: int, status: int) -> bool:
         """State after compiled ticks up to k (status: running, success, time limit)."""
-        robot = self.robot
-        for _ in range(k - self._k):
-            robot._time_s += self._period
+        self.robot._time_s = float(self._task_par[10])  # advanced by the kernel, tick by tick
         self.controller.t = (k - 1) * self._period
         self._k = k
         self.success = status == 1
@@ -474,7 +472,7 @@ class TrajectoryFollowTask:
         self._d = tuple(self._disturbance_vector.tolist())
         self._task_par[:] = (
             self._period, self._k_dist, *self._d, self._r2, self._tx, self._ty, self._tz,
-            float(self.robot.kinematics.tip_offset_m),
+            float(self.robot.kinematics.tip_offset_m), self.robot.time_s,
         )  # fmt: skip
         self._device_seed = device_seed
         self.robot.reset(self._q_start)
@@ -507,6 +505,7 @@ class TrajectoryFollowTask:
         if not hold and self._compiled is not None and self._compiled_ready():
             from cosurg.task._trial_kernel import task_tick
 
+            self._task_par[10] = self.robot.time_s
             args = self._compiled
             status = task_tick(float(hx), float(hy), float(hz), k, *args)  # type: ignore[arg-type]
             return self._end_compiled(k + 1, status)

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from cosurg.lfd import IRLConfig
@@ -73,3 +74,22 @@ def test_noise_scale_scales_noise_and_tremor_only() -> None:
         assert b.tremor_rms_hand_mm == 2.0 * a.tremor_rms_hand_mm
         assert (a.delay_s, a.speed_mm_s, a.tremor_hz) == (b.delay_s, b.speed_mm_s, b.tremor_hz)
     assert participants_for(StudyConfig(participants=3, seed=7), ParticipantModel()) == base
+
+
+def test_tasks_are_reused_within_a_memory_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cosurg.study import summary
+    from cosurg.task.trajectory_follow import TrialSpec
+
+    ref = np.c_[np.linspace(10, 60, 60), np.linspace(10, 40, 60), np.full(60, 30.0)]
+    cfg = TaskConfig(time_limit_s=2.0)
+    monkeypatch.setattr(summary, "_TASKS", type(summary._TASKS)())
+    specs = [TrialSpec(ref, ref, mode, False, 1) for mode in ("none", "simple", "auto")]
+    first = summary._task(specs[0], cfg)
+    size = summary._TASKS[next(iter(summary._TASKS))][1]
+    monkeypatch.setattr(summary, "_MAX_TASK_BYTES", 2 * size)
+    assert summary._task(TrialSpec(ref.copy(), ref.copy(), "none", False, 9), cfg) is first
+    second = summary._task(specs[1], cfg)
+    summary._task(specs[2], cfg)  # evicts the least recently used: the first
+    assert len(summary._TASKS) == 2
+    assert summary._task(specs[1], cfg) is second
+    assert summary._task(specs[0], cfg) is not first

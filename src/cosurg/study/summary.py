@@ -155,8 +155,9 @@ def run_summary_trial(
     return row
 
 
-_TASKS: OrderedDict[tuple[Any, ...], TrajectoryFollowTask] = OrderedDict()
-_MAX_TASKS = 24  # a study's (path, mode, disturbance) cells; ~1.7 MB each
+_TASKS: OrderedDict[tuple[Any, ...], tuple[TrajectoryFollowTask, int]] = OrderedDict()
+_MAX_TASK_BYTES = 256 * 2**20  # record buffers kept: a default task has ~1.6 MB (24 cells:
+# 40 MB); a 1 ms, m = 100 task ~150 MB, so such a study keeps one at a time
 
 
 def _task(spec: TrialSpec, task_config: TaskConfig) -> TrajectoryFollowTask:
@@ -177,14 +178,15 @@ def _task(spec: TrialSpec, task_config: TaskConfig) -> TrajectoryFollowTask:
         plan.shape,
         plan.tobytes(),
     )
-    task = _TASKS.get(key)
-    if task is None:
-        task = TrajectoryFollowTask(ref, plan, spec.mode, spec.disturbance, task_config)
-        _TASKS[key] = task
-        if len(_TASKS) > _MAX_TASKS:
-            _TASKS.popitem(last=False)[1].close()
-    else:
+    hit = _TASKS.get(key)
+    if hit is not None:
         _TASKS.move_to_end(key)
+        return hit[0]
+    task = TrajectoryFollowTask(ref, plan, spec.mode, spec.disturbance, task_config)
+    size = sum(a.nbytes for a in vars(task).values() if isinstance(a, np.ndarray))
+    while _TASKS and sum(n for _, n in _TASKS.values()) + size > _MAX_TASK_BYTES:
+        _TASKS.popitem(last=False)[1][0].close()
+    _TASKS[key] = (task, size)
     return task
 
 

@@ -34,7 +34,7 @@ TINY = """
     [
         (["--participants", "10..3"], "expected A..B with 1 <= A <= B"),
         (["--participants", "0..3"], "expected A..B with 1 <= A <= B"),
-        (["--participants", "three"], "expected A..B (e.g. 3..20) or N"),
+        (["--participants", "three"], "expected A..B, A..B:STEP, N,N,... or N (e.g. 3..20)"),
         (["--participants", "3..5", "--finding", "auto_wins"], "--finding: 'auto_wins'"),
         (["--participants", "3..5", "--studies", "0"], "--studies: 0"),
         (["--participants", "3..5", "--executor", "ray", "--ray-address", "127.0.0.1:9"], "9"),

@@ -20,7 +20,7 @@ $(VENV)/.installed-dev: pyproject.toml | $(BIN)/python
 	@touch $@ $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(BIN)/cosurg study --participants 5 --out runs/study --resume
+	$(BIN)/cosurg study --participants 5 --out runs/study --resume --sweep sweeps/results/paper_gaps
 
 # ROS 1 from Debian (apt, as root), reached from the venv through a .pth file that
 # appends Debian's dist-packages (the venv's own packages win); crtk_msgs generated with

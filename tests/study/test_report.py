@@ -449,8 +449,8 @@ def test_reproduce_section_from_a_sweep(tmp_path: Path) -> None:
     sec = doc.sections["reproduce"]
     assert "5 simulated studies each, seed 3" in sec and "the base reading is point 1" in sec
     # 5/5 and 4/5 are >= 80 %: robust at the base (horizon 10) and at horizon 20, not at 5
-    assert "5/5 studies at the base reading, robust at task.shared.horizon=10; " in sec
-    assert "robust at task.shared.horizon=10; task.shared.horizon=20." in sec
+    assert "5/5 studies at the base reading, robust at every reading but " in sec
+    assert "robust at every reading but task.shared.horizon=5 (2/5)." in sec
     assert "0/5 studies at the base reading, reproduced at no reading" in sec
     assert "2/5 [" in sec and "4/5 [" in sec and "1: task.shared.horizon=10 (base)" in sec
 

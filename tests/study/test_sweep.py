@@ -221,3 +221,24 @@ def test_summary_page_has_a_plot_and_a_table_per_axis(tmp_path: Path) -> None:
     page = sweep_html(s, rows, names, 1.0)
     assert page.count("<img") == 2 and page.count("<table>") == 2
     assert "1/2 = 0.50" in page and "d 0.30 [" in page  # mean of 0.5 and 0.1, t CI
+
+
+def test_shipped_paper_gaps_result_is_consistent() -> None:
+    """The sweep result that `make demo` shows: its points.csv agrees with its per-study
+    table, and with the spec it came from."""
+    import pyarrow.parquet as pq
+
+    d = Path(__file__).parents[2] / "sweeps" / "results" / "paper_gaps"
+    sw = load_sweep(d)
+    spec = load_spec(d.parents[1] / "paper_gaps.toml")
+    assert [p.label for p in spec.points] == [sw.labels[i] for i in range(len(sw.labels))]
+    assert sw.studies == spec.studies and sw.seed == spec.seed and sw.base_point == 0
+    rows = pq.read_table(d / "studies.parquet").to_pylist()
+    assert len(rows) == len(spec.points) * spec.studies
+    for r in sw.rows:
+        verdicts = [s[f"verdict.{r['finding']}"] for s in rows if s["point"] == r["point"]]
+        assert len(verdicts) == r["studies"] == spec.studies
+        assert verdicts.count("reproduced") == r["reproduced"]
+        assert (r["fraction_lo"], r["fraction_hi"]) == pytest.approx(
+            wilson(r["reproduced"], r["studies"]), abs=1e-12
+        )

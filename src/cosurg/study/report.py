@@ -524,17 +524,28 @@ def _section_reproduce(inputs: ReportInputs) -> list[str]:
     ]
     items = []
     for n in names:
-        rows = {p: sw.fraction(p, n) for p in sw.labels}
-        robust = [sw.labels[p] for p, r in rows.items() if r and r["fraction"] >= ROBUST]
-        some = [sw.labels[p] for p, r in rows.items() if r and 0 < r["fraction"] < ROBUST]
+        rows = {p: r for p in sw.labels if (r := sw.fraction(p, n)) is not None}
+
+        def at(points: list[int], rows: Mapping[int, Mapping[str, Any]] = rows) -> str:
+            return "; ".join(
+                f"{sw.labels[p]} ({rows[p]['reproduced']}/{rows[p]['studies']})" for p in points
+            )
+
+        robust = [p for p, r in rows.items() if r["fraction"] >= ROBUST]
+        weak = [p for p, r in rows.items() if r["fraction"] < ROBUST]
+        some = [p for p in weak if rows[p]["reproduced"]]
         at_base = rows.get(sw.base_point) if sw.base_point is not None else None
         said = [] if at_base is None else [
             f"{at_base['reproduced']}/{at_base['studies']} studies at the base reading"
         ]  # fmt: skip
-        if robust:
-            said.append("robust at " + "; ".join(robust))
+        if robust and not weak:
+            said.append("robust at every reading")
+        elif len(robust) > len(weak):
+            said.append("robust at every reading but " + at(weak))
+        elif robust:
+            said.append("robust only at " + at(robust))
         elif some:
-            said.append("never robust; sometimes at " + "; ".join(some))
+            said.append("never robust; sometimes at " + at(some))
         else:
             said.append("reproduced at no reading")
         text = spec[n].finding if n in spec else n

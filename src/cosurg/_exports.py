@@ -10,7 +10,28 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Mapping
+from types import ModuleType
 from typing import Any
+
+
+def lazy_module(
+    name: str, check: Callable[[ModuleType], None] | None = None
+) -> Callable[[], ModuleType]:
+    """A function that returns module ``name``, importing it on its first call (a module
+    of numba kernels: ``import cosurg`` must not import numba). ``check(module)`` runs
+    once, after the import."""
+    cache: list[ModuleType] = []
+
+    def get() -> ModuleType:
+        if not cache:
+            module = importlib.import_module(name)
+            if check is not None:
+                check(module)
+            cache.append(module)
+        return cache[0]
+
+    get.__doc__ = f"``{name}``, imported on first use (it imports numba)."
+    return get
 
 
 def lazy(

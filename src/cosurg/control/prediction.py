@@ -51,12 +51,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from types import ModuleType
 from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from cosurg._exports import lazy_module
 from cosurg.errors import ConfigError, CosurgError
 
 FloatArray = NDArray[np.float64]
@@ -66,17 +66,7 @@ VARIANTS: tuple[str, ...] = ("plain", "nlms", "increment_nlms")
 DEFAULT_MU = {"plain": 1e-7, "nlms": 0.1, "increment_nlms": 0.1}
 
 
-_kernels: ModuleType | None = None
-
-
-def kernels() -> ModuleType:
-    """``cosurg.control._kernels``, imported on first use (it imports numba)."""
-    global _kernels
-    if _kernels is None:
-        from cosurg.control import _kernels as module
-
-        _kernels = module
-    return _kernels
+kernels = lazy_module("cosurg.control._kernels")
 
 
 class Predictor(Protocol):

@@ -120,11 +120,11 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from types import ModuleType
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosurg._exports import lazy_module
 from cosurg.errors import ConfigError
 from cosurg.validate import as_point_mm, as_points_mm
 
@@ -331,17 +331,7 @@ def _perceived_geometry(
     return ref, seg, seg_len, pg
 
 
-_kernels: ModuleType | None = None
-
-
-def kernels() -> ModuleType:
-    """``cosurg.operators._kernels``, imported on first use (it imports numba)."""
-    global _kernels
-    if _kernels is None:
-        from cosurg.operators import _kernels as module
-
-        _kernels = module
-    return _kernels
+kernels = lazy_module("cosurg.operators._kernels")
 
 
 class SimulatedParticipant:

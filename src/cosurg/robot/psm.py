@@ -38,6 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosurg._exports import lazy_module
 from cosurg.errors import RobotError
 
 FloatArray = NDArray[np.float64]
@@ -200,18 +201,12 @@ def jacobian(q: ArrayLike, tip_offset_m: float = JAW_TIP_M) -> FloatArray:
 _D_SHAFT_END = float(_DH_OFFSET[2] + _DH_D[3])  # -0.0156 m: shaft end is at q3 + this
 _A5 = float(_DH_A[5])
 
-_kernels: ModuleType | None = None
+
+def _same_constants(module: ModuleType) -> None:
+    assert module.D_SHAFT_END == _D_SHAFT_END and module.A5 == _A5
 
 
-def kernels() -> ModuleType:
-    """``cosurg.robot._kernels``, imported on first use (it imports numba)."""
-    global _kernels
-    if _kernels is None:
-        from cosurg.robot import _kernels as module
-
-        assert module.D_SHAFT_END == _D_SHAFT_END and module.A5 == _A5
-        _kernels = module
-    return _kernels
+kernels = lazy_module("cosurg.robot._kernels", _same_constants)
 
 
 def inverse_unclamped(

@@ -404,6 +404,13 @@ def test_every_source_passes_check_input_device_and_check_device_source(name, tm
         deadline = time.monotonic() + 2.0
         dev.read(0.0, START)
         while dev.status.reason != "ok" and time.monotonic() < deadline:
+            if streamer is not None and dev.status.reason == "dropout":
+                # A host stall of > 30 ms under load is a dropout, and a clutched device
+                # clears it only on a re-engage: do what the participant does.
+                streamer.engaged = False
+                time.sleep(0.02)
+                dev.read(0.0, START)
+                streamer.engaged = True
             time.sleep(0.002)
             dev.read(0.0, START)
         assert dev.status.reason == "ok", dev.status

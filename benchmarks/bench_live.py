@@ -24,7 +24,8 @@ from cosurg.live.loop import LiveSlot, run_live_trial
 from cosurg.live.session import _SWITCH_INTERVAL_S, _realtime
 from cosurg.live.viewer import TrialScene
 from cosurg.live.viewer_process import ViewerProcess
-from cosurg.task.trajectory_follow import TaskConfig, TrajectoryFollowTask
+from cosurg.task.config import TaskConfig
+from cosurg.task.trajectory_follow import TrajectoryFollowTask
 
 FLAGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
          "--enable-unsafe-swiftshader", "--disable-background-networking",

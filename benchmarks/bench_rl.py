@@ -144,7 +144,8 @@ def compare_modes(modes, n_participants: int, seed: int, paths=(1, 2, 3, 4)) -> 
     """Run every mode on the same held-out participants, paths, disturbances and seeds."""
     from cosurg.operators.simulated import SimulatedParticipant, sample_participants
     from cosurg.study.metrics import integrated_path_error, ldlj, speed_profile
-    from cosurg.task.trajectory_follow import TaskConfig, TrialSpec, bundled_path, run_trial
+    from cosurg.task.config import TaskConfig
+    from cosurg.task.trajectory_follow import TrialSpec, bundled_path, run_trial
 
     cfg = TaskConfig()
     people = sample_participants(n_participants, seed)

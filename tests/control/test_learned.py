@@ -26,7 +26,7 @@ from cosurg.control.learned import (
     save_policy,
 )
 from cosurg.errors import ConfigError
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 
 def _weights(seed: int = 0, hidden: int = 16):

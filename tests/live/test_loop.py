@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from cosurg.live.loop import LiveSlot, Pacer, period_stats, run_live_trial
-from cosurg.task.trajectory_follow import TaskConfig, TrajectoryFollowTask
+from cosurg.task.config import TaskConfig
+from cosurg.task.trajectory_follow import TrajectoryFollowTask
 
 
 class FakeClock:

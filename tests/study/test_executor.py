@@ -19,7 +19,7 @@ from cosurg.study.executor import (
 from cosurg.study.paths import learn_paths
 from cosurg.study.protocol import StudyConfig
 from cosurg.study.summary import StudySummary, StudyTask, run_summary_study
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 
 def _tiny(seed: int) -> StudyConfig:

@@ -18,7 +18,7 @@ from cosurg.lfd import IRLConfig
 from cosurg.study.protocol import MODES, LikertAnswer, StudyConfig, design, mode_order
 from cosurg.study.runner import run_study
 from cosurg.study.store import StudyStore
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 ALPHA = 0.7  # the tiny policy's constant alpha: absolute action, output 0.4
 

@@ -12,7 +12,8 @@ from cosurg.operators import sample_participants
 from cosurg.study.metrics import integrated_path_error
 from cosurg.study.protocol import StudyConfig, TrialPlan
 from cosurg.study.runner import _run_one
-from cosurg.task.trajectory_follow import TaskConfig, bundled_path
+from cosurg.task.config import TaskConfig
+from cosurg.task.trajectory_follow import bundled_path
 
 
 def test_reference_default_and_validation() -> None:

@@ -27,7 +27,7 @@ from cosurg.study.outcome import trial_outcome
 from cosurg.study.protocol import StudyConfig
 from cosurg.study.runner import SAMPLE_FIELDS, run_study
 from cosurg.study.store import StudyStore
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 # A small study: cheap IRL (10 updates: enough for the "learning failed" check of issue 10
 # on paths 1 and 2), short trials, the disturbance early enough to happen.
@@ -87,7 +87,7 @@ def test_kill_9_then_resume_equals_uninterrupted(reference_run: Path, tmp_path: 
     code = (
         "from cosurg.study.protocol import StudyConfig\n"
         "from cosurg.lfd import IRLConfig\n"
-        "from cosurg.task.trajectory_follow import TaskConfig\n"
+        "from cosurg.task.config import TaskConfig\n"
         "from cosurg.study.runner import run_study\n"
         f"run_study({SMALL.format(n=2, limit=3.0)}, {str(tmp_path)!r}, progress=False, "
         "workers=1, report=False)\n"
@@ -188,7 +188,7 @@ _CODE = (
     "import sys\n"
     "from cosurg.study.protocol import StudyConfig\n"
     "from cosurg.lfd import IRLConfig\n"
-    "from cosurg.task.trajectory_follow import TaskConfig\n"
+    "from cosurg.task.config import TaskConfig\n"
     "from cosurg.study.runner import StudyTerminated, run_study\n"
     "try:\n"
     "    run_study({config}, {out!r}, progress=False, workers=2, report=False)\n"

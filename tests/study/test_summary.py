@@ -18,7 +18,7 @@ from cosurg.study.protocol import StudyConfig
 from cosurg.study.runner import run_study
 from cosurg.study.store import StudyStore
 from cosurg.study.summary import ParticipantModel, StudyTask, participants_for, run_summary_study
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 
 def tiny(seed: int = 5) -> StudyConfig:

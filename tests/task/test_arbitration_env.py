@@ -16,8 +16,9 @@ from cosurg.errors import ConfigError
 from cosurg.operators.simulated import SimulatedParticipant, sample_participants
 from cosurg.planning import smooth_path
 from cosurg.task.arbitration_env import W_AUTHORITY, W_ERROR, W_SMOOTH, W_TIME, ArbitrationEnv
+from cosurg.task.config import TaskConfig
 from cosurg.task.registration import ARBITRATION_ENV_ID, register
-from cosurg.task.trajectory_follow import TaskConfig, TrialSpec, run_trial
+from cosurg.task.trajectory_follow import TrialSpec, run_trial
 
 U = np.linspace(0.0, 1.0, 81)
 REFERENCE = np.stack([15.0 + 55.0 * U, 30.0 + 20.0 * np.sin(np.pi * U), 15.0 + 15.0 * U], axis=1)

@@ -15,6 +15,7 @@ from gymnasium.utils.env_checker import check_env
 
 from cosurg.errors import ConfigError
 from cosurg.planning import smooth_path
+from cosurg.task.config import TaskConfig
 from cosurg.task.env import (
     OBS_PARTS,
     OBS_SIZE,
@@ -26,7 +27,7 @@ from cosurg.task.env import (
     UnsupportedRenderMode,
 )
 from cosurg.task.registration import ENV_ID, register
-from cosurg.task.trajectory_follow import TaskConfig, disturbance_vector, trial_seeds
+from cosurg.task.trajectory_follow import disturbance_vector, trial_seeds
 
 U = np.linspace(0.0, 1.0, 81)
 REFERENCE = np.stack([15.0 + 55.0 * U, 30.0 + 20.0 * np.sin(np.pi * U), 15.0 + 15.0 * U], axis=1)

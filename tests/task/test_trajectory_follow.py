@@ -14,8 +14,8 @@ from cosurg.planning import smooth_path
 from cosurg.robot import make_robot
 from cosurg.robot.kinematic import KinematicPSM
 from cosurg.task import trajectory_follow as tf
+from cosurg.task.config import TaskConfig
 from cosurg.task.trajectory_follow import (
-    TaskConfig,
     TrajectoryFollowTask,
     TrialRecord,
     TrialSpec,

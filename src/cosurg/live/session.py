@@ -85,7 +85,7 @@ def _realtime(on: bool) -> str:
 # --------------------------------------------------------------------------- design
 def _study_config(cfg: SessionConfig) -> Any:
     from cosurg.study.protocol import StudyConfig
-    from cosurg.task.trajectory_follow import TaskConfig
+    from cosurg.task.config import TaskConfig
 
     idx = participant_index(cfg.participant)
     task_config = TaskConfig(period_s=1.0 / cfg.rate_hz, backend=cfg.robot)

@@ -9,7 +9,7 @@ horizon k = 1..m, m = ``task_config.shared.horizon``) in the task frame and in t
 hand frame (before motion scaling: the task-frame error divided by
 ``task_config.motion_scale``, the paper's "human inputs to the interface"), and the α
 statistics. The reference is the path shown to the operator
-(:meth:`~cosurg.task.trajectory_follow.TaskConfig.shown_path`).
+(:meth:`~cosurg.task.config.TaskConfig.shown_path`).
 
 A metric that is undefined for a trial is NaN (stored as NULL): the documented cases
 are a trial too short for it (speed needs 3 tool positions, LDLJ 4 speed samples,
@@ -31,7 +31,8 @@ from cosurg.study import metrics as M
 from cosurg.validate import as_points_mm
 
 if TYPE_CHECKING:
-    from cosurg.task.trajectory_follow import TaskConfig, TrialRecord
+    from cosurg.task.config import TaskConfig
+    from cosurg.task.trajectory_follow import TrialRecord
 
 __all__ = ["trial_outcome"]
 

@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 from cosurg.control.arbitration import ARBITRATION_FAMILIES, check_arbitration_mode
 from cosurg.errors import ConfigError, DataError
 from cosurg.lfd import IRLConfig
-from cosurg.task.trajectory_follow import TaskConfig
+from cosurg.task.config import TaskConfig
 
 __all__ = [
     "LIKERT_STATEMENTS",

@@ -158,7 +158,7 @@ def _run_one(
     """One trial, in a worker: its id, per-tick samples and outcome.
 
     The operator is shown, and the metrics measure against, ``task_config.reference``'s
-    path (:meth:`~cosurg.task.trajectory_follow.TaskConfig.shown_path`).
+    path (:meth:`~cosurg.task.config.TaskConfig.shown_path`).
     """
     from cosurg.operators import ParticipantParams, SimulatedParticipant
     from cosurg.task.trajectory_follow import TrialSpec, run_trial

@@ -42,7 +42,8 @@ from cosurg.study.stats import MetricSummary
 if TYPE_CHECKING:
     from cosurg.operators import ParticipantParams
     from cosurg.study.paths import LearnedPath
-    from cosurg.task.trajectory_follow import TaskConfig, TrajectoryFollowTask, TrialSpec
+    from cosurg.task.config import TaskConfig
+    from cosurg.task.trajectory_follow import TrajectoryFollowTask, TrialSpec
 
 __all__ = [
     "ParticipantModel",

@@ -17,7 +17,7 @@ import numpy as np
 from cosurg import __version__
 from cosurg.errors import DataError
 from cosurg.study.findings import FINDINGS
-from cosurg.study.html import page, png_uri
+from cosurg.study.html import Cell, page, para, png_uri, table
 from cosurg.study.sweep_spec import Axis, SweepSpec, fmt_value
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "SweepResult",
     "aggregate",
     "load_sweep",
+    "reproduce_section",
     "png",
     "study_table",
     "sweep_html",
@@ -361,3 +362,81 @@ def load_sweep(path: str | os.PathLike[str]) -> SweepResult:
         raise DataError(f"{ppath}: no rows; expected one per point and finding")
     return SweepResult(d, spec, version, seed, studies, labels,
                        None if base is None else int(base), tuple(rows))  # fmt: skip
+
+
+def reproduce_section(sw: SweepResult | None, version: str | None = None) -> list[str]:
+    """The HTML of the report's section "What it takes to reproduce the paper": which
+    readings of what the paper leaves open reproduce which findings, from a sweep
+    (``version``: the study's cosurg version, compared with the sweep's)."""
+    if sw is None:
+        return [
+            para(
+                "No sweep was given for this report. `cosurg sweep sweeps/paper_gaps.toml "
+                "--out DIR` runs K simulated studies at each reading the paper leaves open "
+                "(reference path, direction error, horizon, control period, operator noise, "
+                "the alphas of simple and auto); `cosurg study --sweep DIR` then shows here "
+                "which readings reproduce which findings, and how robustly."
+            )
+        ]
+    names = list(dict.fromkeys(str(r["finding"]) for r in sw.rows))
+    spec = {f.name: f for f in FINDINGS}
+    other = "" if version in (None, sw.version) else f" (this study: {version})"
+    base = "" if sw.base_point is None else f"; the base reading is point {sw.base_point}"
+    out = [
+        para(
+            f"From the sweep in {sw.path} ({sw.spec or 'spec'}: {len(sw.labels)} readings, "
+            f"{sw.studies} simulated studies each, seed {sw.seed}, cosurg {sw.version}{other}"
+            f"{base}). Each study draws new participants and runs the whole protocol; its "
+            "findings are decided as in the table above. A cell is the number of studies "
+            "that reproduce the finding, with the Wilson 95 % CI of the fraction; "
+            f"robust: at least {ROBUST:.0%} of the studies. No default of cosurg was "
+            "changed to make a finding appear."
+        )
+    ]
+    items = []
+    for n in names:
+        rows = {p: r for p in sw.labels if (r := sw.fraction(p, n)) is not None}
+
+        def at(points: list[int], rows: Mapping[int, Mapping[str, Any]] = rows) -> str:
+            return "; ".join(
+                f"{sw.labels[p]} ({rows[p]['reproduced']}/{rows[p]['studies']})" for p in points
+            )
+
+        robust = [p for p, r in rows.items() if r["fraction"] >= ROBUST]
+        weak = [p for p, r in rows.items() if r["fraction"] < ROBUST]
+        some = [p for p in weak if rows[p]["reproduced"]]
+        at_base = rows.get(sw.base_point) if sw.base_point is not None else None
+        said = [] if at_base is None else [
+            f"{at_base['reproduced']}/{at_base['studies']} studies at the base reading"
+        ]  # fmt: skip
+        if robust and not weak:
+            said.append("robust at every reading")
+        elif len(robust) > len(weak):
+            said.append("robust at every reading but " + at(weak))
+        elif robust:
+            said.append("robust only at " + at(robust))
+        elif some:
+            said.append("never robust; sometimes at " + at(some))
+        else:
+            said.append("reproduced at no reading")
+        text = spec[n].finding if n in spec else n
+        items.append(
+            f"<li><b>{html.escape(n)}</b> ({html.escape(text)}): "
+            f"{html.escape(', '.join(said))}.</li>"
+        )
+    out.append("<ul>" + "".join(items) + "</ul>")
+    body = []
+    for p, label in sw.labels.items():
+        cells: list[str | Cell] = [f"{p}: {label}" + (" (base)" if p == sw.base_point else "")]
+        for n in names:
+            r = sw.fraction(p, n)
+            if r is None:
+                cells.append("")
+                continue
+            robust_here = r["fraction"] >= ROBUST
+            cls = "reproduced" if robust_here else "not-reproduced" if not r["reproduced"] else ""
+            ci = f"[{r['fraction_lo']:.2f}, {r['fraction_hi']:.2f}]"
+            cells.append(Cell(f"{r['reproduced']}/{r['studies']} {ci}", cls))
+        body.append(cells)
+    out.append(table(("reading", *names), body, "reproduce"))
+    return out

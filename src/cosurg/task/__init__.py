@@ -1,8 +1,9 @@
 """The task layer: task frame and teleoperation mapping, the trial loop, the Gymnasium env.
 
 * :mod:`~cosurg.task.mapping`: task frame (mm) <-> PSM base frame (m); motion scale, clutch.
-* :mod:`~cosurg.task.trajectory_follow`: :func:`run_trial`, :class:`TaskConfig`,
-  :class:`TrialSpec`, :class:`TrialRecord` (Sec. IV-B).
+* :mod:`~cosurg.task.config`: :class:`TaskConfig`, the settings of a trial.
+* :mod:`~cosurg.task.trajectory_follow`: :func:`run_trial`, :class:`TrialSpec`,
+  :class:`TrialRecord` (Sec. IV-B).
 * :mod:`~cosurg.task.env`: ``TrajectoryFollowEnv``, registered as ``cosurg/TrajectoryFollow-v0``.
 
 Importing this package is light (``import cosurg`` calls :func:`register_envs`):
@@ -24,7 +25,7 @@ _LAZY = {
     "mm_to_m": "mapping",
     "m_to_mm": "mapping",
     "MM_PER_M": "mapping",
-    "TaskConfig": "trajectory_follow",
+    "TaskConfig": "config",
     "TrialSpec": "trajectory_follow",
     "TrialRecord": "trajectory_follow",
     "TrajectoryFollowTask": "trajectory_follow",

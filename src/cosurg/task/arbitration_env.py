@@ -57,8 +57,8 @@ from cosurg.control.prediction import kernels
 from cosurg.errors import ConfigError
 from cosurg.operators.simulated import SimulatedParticipant, sample_participants
 from cosurg.planning.rollout import plan_from_demonstration
+from cosurg.task.config import TaskConfig
 from cosurg.task.trajectory_follow import (
-    TaskConfig,
     TrajectoryFollowTask,
     TrialRecord,
     bundled_path,

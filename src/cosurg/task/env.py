@@ -103,12 +103,8 @@ from cosurg.control.fuzzy import RULE_SETS
 from cosurg.control.prediction import kernels
 from cosurg.errors import ConfigError
 from cosurg.planning.rollout import plan_from_demonstration
-from cosurg.task.trajectory_follow import (
-    TaskConfig,
-    TrajectoryFollowTask,
-    TrialRecord,
-    bundled_path,
-)
+from cosurg.task.config import TaskConfig
+from cosurg.task.trajectory_follow import TrajectoryFollowTask, TrialRecord, bundled_path
 
 FloatArray = NDArray[np.float64]
 

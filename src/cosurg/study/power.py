@@ -28,7 +28,7 @@ from cosurg.errors import ConfigError
 from cosurg.study.findings import FINDINGS, FindingSpec
 from cosurg.study.html import page
 from cosurg.study.sweep import run_studies
-from cosurg.study.sweep_output import aggregate, png, write_csv
+from cosurg.study.sweep_output import aggregate, png, write_atomic, write_csv
 from cosurg.study.sweep_spec import Point, Setup, set_field
 
 __all__ = ["DEFAULT_FINDINGS", "POWER_TARGET", "PowerResult", "parse_range", "run_power"]
@@ -197,9 +197,7 @@ def run_power(
         f"{table}</table>"
     )
     html_path = o / "power.html"
-    tmp = html_path.with_name(".power.html.tmp")
-    tmp.write_text(page("cosurg power: participants needed", body))
-    tmp.replace(html_path)
+    write_atomic(html_path, page("cosurg power: participants needed", body))
     return PowerResult(rows, smallest, csv_path, html_path)
 
 

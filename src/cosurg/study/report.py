@@ -53,7 +53,7 @@ from cosurg.study.html import Cell, img, page, para, png_uri, table
 from cosurg.study.inputs import REPORT_METRICS, ReportInputs, Representative, compute_stats
 from cosurg.study.protocol import LIKERT_STATEMENTS, LikertAnswer
 from cosurg.study.stats import DEFAULT_MODES, MetricSummary, PairwiseResult
-from cosurg.study.sweep_output import reproduce_section
+from cosurg.study.sweep_output import reproduce_section, write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -572,7 +572,5 @@ def build_report(inputs: ReportInputs, out_path: str | os.PathLike[str]) -> Path
         + f'<p class="note">Report built in {time.perf_counter() - t0:.1f} s.</p>',
     )
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(doc, encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomic(path, doc)
     return path

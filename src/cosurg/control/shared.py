@@ -392,7 +392,7 @@ class SharedController:
             hin[0], hin[1], hin[2] = hx, hy, hz
             self.predictor.update(hin)
             self.predictor.predict_into(self._pred_hand)
-        x0, y0, z0 = cs[0:3].tolist()
+        x0, y0, z0 = float(cs[0]), float(cs[1]), float(cs[2])
         e, l, d, s, uax0, uay0, uaz0 = k.horizon(
             *self._kernel_args, hx, hy, hz, float(cs[9]), x0, y0, z0
         )
@@ -401,5 +401,5 @@ class SharedController:
         else:
             alpha, rule = self._arbitration.update(float(cs[9]), e, l, d), -1
         k.command(self._par, cs, self._vec, float(alpha), uhx, uhy, uhz, uax0, uay0, uaz0)
-        cs[10:15] = e, l, d, s, rule
+        cs[10], cs[11], cs[12], cs[13], cs[14] = e, l, d, s, rule  # no temporary array
         return self.tool_position

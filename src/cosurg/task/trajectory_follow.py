@@ -52,6 +52,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from cosurg._exports import lazy_module
 from cosurg.control.arbitration import check_arbitration_mode
 from cosurg.control.prediction import LMSPredictor
 from cosurg.control.shared import SharedController
@@ -67,6 +68,8 @@ from cosurg.validate import as_points_mm
 
 FloatArray = NDArray[np.float64]
 _G = TypeVar("_G", bound=np.generic)
+
+trial_kernel = lazy_module("cosurg.task._trial_kernel")
 
 
 def _path_array(p: ArrayLike, name: str) -> FloatArray:
@@ -392,11 +395,9 @@ class TrajectoryFollowTask:
         else:
             hx, hy, hz = (float(v) for v in hand_mm)
         if not hold and self._compiled is not None and self._compiled_ready():
-            from cosurg.task._trial_kernel import task_tick
-
             self._task_par[10] = self.robot.time_s
             args = self._compiled
-            status = task_tick(float(hx), float(hy), float(hz), k, *args)  # type: ignore[arg-type]
+            status = trial_kernel().task_tick(float(hx), float(hy), float(hz), k, *args)
             return self._end_compiled(k + 1, status)
         if k >= self._k_dist:
             dx, dy, dz = self._d
@@ -524,8 +525,7 @@ def run_trial_on(task: TrajectoryFollowTask, spec: TrialSpec, device: InputDevic
 
 def _run_compiled(task: TrajectoryFollowTask, device: SimulatedParticipant) -> None:
     """The whole trial in the compiled loop (:func:`cosurg.task._trial_kernel.run_ticks`)."""
-    from cosurg.task._trial_kernel import run_ticks
-
+    run_ticks = trial_kernel().run_ticks
     assert task._compiled is not None
     while True:
         device.ensure_noise()  # the next block when the last one is used up

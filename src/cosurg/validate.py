@@ -38,9 +38,8 @@ def as_points_mm(
             f"{name}: expected an (N, 3) array of positions [mm] with N >= {min_points}, "
             f"got shape {a.shape}"
         )
-    bad = ~np.isfinite(a).all(axis=1)
-    if bad.any():
-        i = int(np.argmax(bad))
+    if not np.isfinite(a).all():
+        i = int(np.argmax(~np.isfinite(a).all(axis=1)))
         raise DataError(f"{name}: row {i} is not finite: {a[i].tolist()}")
     if distinct and not np.any(a[1:] != a[:1]):
         raise DataError(f"{name}: all points are equal; a path needs two distinct points")

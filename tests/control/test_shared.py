@@ -340,3 +340,32 @@ def test_recorded_arrays_are_read_only(field: PotentialField) -> None:
     for a in (sc.tool_position, sc.u_a, sc.predicted_positions):
         with pytest.raises(ValueError):
             a[0] = 1.0
+
+
+@pytest.mark.parametrize("mode", ["none", "simple", "auto"])
+def test_outcome_only_changes_no_command_and_drops_only_the_unread_parts(
+    field: PotentialField, mode: str
+) -> None:
+    """outcome_only: the same commands, u_a, alpha and predicted hand, bit for bit; with
+    none and simple, Algorithm 2's track and the fuzzy inputs are NaN (auto keeps them)."""
+    cfg = SharedControlConfig(arbitration=ArbitrationConfig(mode=mode, alpha=0.3))
+    full, lean = SharedController(field, cfg), SharedController(field, cfg)
+    lean.outcome_only = True
+    assert lean.outcome_only and not full.outcome_only
+    hands = hand_trace(field.path.points, 150, seed=5)
+    hands[70:] += [0.0, 1.5, 0.0]
+    for sc in (full, lean):
+        sc.reset(field.path.points[0] + [0.0, 0.3, 0.0], hands[0])
+    for h in hands[1:]:
+        a, b = full.step(h).copy(), lean.step(h).copy()
+        assert np.array_equal(a, b)
+        assert np.array_equal(full.u_a, lean.u_a) and full.alpha == lean.alpha
+        assert np.array_equal(full.predicted_hand, lean.predicted_hand)
+        if mode == "auto":
+            assert np.array_equal(full.predicted_positions, lean.predicted_positions)
+            assert (full.e_deg, full.l_mm, full.d_mm) == (lean.e_deg, lean.l_mm, lean.d_mm)
+        else:
+            assert np.isnan(lean.predicted_positions).all() and math.isnan(lean.e_deg)
+            assert np.isfinite(full.predicted_positions).all() and math.isfinite(full.e_deg)
+    lean.arbitration = full.arbitration  # a policy set from outside reads e, l, d: off
+    assert not lean.outcome_only

@@ -102,17 +102,38 @@ def test_kruskal_dunn_against_hand_computation():
     assert all(0.0 <= pw.p_adjusted <= 1.0 for pw in res.pairwise)
 
 
-def test_dunn_called_with_explicit_bonferroni(monkeypatch):
-    seen = {}
-    real = scikit_posthocs.posthoc_dunn
+@pytest.mark.parametrize("case", range(40))
+def test_rank_tests_equal_scipy_and_scikit_posthocs(case):
+    """rank_tests against the libraries it replaces: scipy.stats.kruskal and
+    scikit_posthocs.posthoc_dunn(p_adjust="bonferroni"), on random groups of 2-5 modes,
+    unequal sizes, with and without ties."""
+    import pandas as pd
+    from scipy import stats as ss
 
-    def spy(*args, **kwargs):
-        seen.update(kwargs)
-        return real(*args, **kwargs)
+    rng = np.random.default_rng(case)
+    k = int(rng.integers(2, 6))
+    sizes = [int(v) for v in rng.integers(1, 25, size=k)]
+    while sum(sizes) < 3:
+        sizes[0] += 1
 
-    monkeypatch.setattr(scikit_posthocs, "posthoc_dunn", spy)
-    kruskal_dunn(GROUPS)
-    assert seen["p_adjust"] == "bonferroni"
+    def draw(m: int) -> np.ndarray:  # odd cases: small integers, many ties
+        return rng.integers(0, 6, size=m).astype(float) if case % 2 else rng.normal(size=m)
+
+    groups = {f"m{i}": draw(m) + 0.3 * i for i, m in enumerate(sizes)}
+    pooled = np.concatenate(list(groups.values()))  # not all equal: the groups are offset
+    ranks, counts = stats.average_ranks(pooled)
+    np.testing.assert_array_equal(ranks, ss.rankdata(pooled))
+    assert counts.sum() == pooled.size
+    h, p, mean, p_adj = stats.rank_tests(sizes, pooled)
+    ref = ss.kruskal(*groups.values())
+    assert h == pytest.approx(ref.statistic, rel=1e-12)
+    assert p == pytest.approx(ref.pvalue, rel=1e-9, abs=1e-300)
+    frame = pd.DataFrame({"v": pooled, "g": np.repeat(list(groups), sizes)})
+    dunn = scikit_posthocs.posthoc_dunn(frame, val_col="v", group_col="g", p_adjust="bonferroni")
+    want = [float(dunn.loc[a, b]) for a, b in itertools.combinations(groups, 2)]
+    np.testing.assert_allclose(p_adj, want, rtol=1e-9, atol=1e-300)
+    split = np.split(ranks, np.cumsum(sizes)[:-1])
+    np.testing.assert_allclose(mean, [float(np.mean(r)) for r in split], rtol=1e-15)
 
 
 def test_kruskal_degenerate_cases():
@@ -301,3 +322,12 @@ def test_summarise_nan_values_are_counted():
     assert s.kruskal.n == 34 and "2 NaN" in s.kruskal.note
     assert s.friedman.n == 11 and "1 incomplete" in s.friedman.note
     assert s.groups[0].n == 11
+
+
+def test_within_false_leaves_out_only_the_friedman_tests():
+    rows = make_rows(2)
+    full = metric_summary(rows, 1, "path_error")
+    lean = metric_summary(rows, 1, "path_error", within=False)
+    assert lean.kruskal == full.kruskal and lean.groups == full.groups
+    assert math.isnan(lean.friedman.p) and lean.friedman.pairwise == ()
+    assert "not run" in lean.friedman.note and math.isfinite(full.friedman.p)

@@ -72,6 +72,7 @@ PARAMS_DTYPE = np.dtype(
         ("alpha_hi", np.float64),
         ("t1", np.float64),  # rule-set thresholds [mm]
         ("t2", np.float64),
+        ("lean", np.bool_),  # outcome only: skip what a non-auto policy does not read
     ]
 )
 """The kernel's scalar parameters, by name (one record)."""
@@ -362,7 +363,8 @@ def horizon(
     Feeds the LMS predictor the hand h (if ``par[0].use_lms``; otherwise
     ``pred_hand`` already holds the prediction), runs Algorithm 2 from the tool at
     x0 into ``pred_tool`` (m, 3), and writes u_a(1) and the planned vector w into
-    rows 1 and 4 of ``vec``.
+    rows 1 and 4 of ``vec``. With ``par[0].lean`` and a policy other than "auto", only
+    u_a(1): ``pred_tool``, w and the fuzzy inputs are NaN.
 
     Returns:
         ``(e_deg, l_mm, d_mm, s_mm, u_ax, u_ay, u_az)``: the fuzzy inputs, the arc
@@ -385,6 +387,14 @@ def horizon(
             increments,
         )
         lms_predict(w, x, last, win, increments, pred_hand)
+    if p.lean and p.arb != ARB_AUTO:  # only u_a(1) is used: no horizon, no fuzzy inputs
+        nx, ny, nz = field_step(x0, y0, z0, geo, par)
+        ua0x, ua0y, ua0z = nx - x0, ny - y0, nz - z0
+        vec[1, 0], vec[1, 1], vec[1, 2] = ua0x, ua0y, ua0z
+        for i in range(pred_tool.shape[0]):
+            pred_tool[i, 0], pred_tool[i, 1], pred_tool[i, 2] = np.nan, np.nan, np.nan
+        vec[4, 0], vec[4, 1], vec[4, 2] = np.nan, np.nan, np.nan
+        return np.nan, np.nan, np.nan, np.nan, ua0x, ua0y, ua0z
     lo, hi = p.lo, p.hi
     lx, ly, lz = lo[0], lo[1], lo[2]
     ux, uy, uz = hi[0], hi[1], hi[2]
@@ -396,7 +406,7 @@ def horizon(
     vec[1, 0], vec[1, 1], vec[1, 2] = ua0x, ua0y, ua0z
     uax, uay, uaz = ua0x, ua0y, ua0z
     for i in range(pred_tool.shape[0]):
-        if i:
+        if i and alpha != 0.0:  # at alpha = 0, eq. (9) adds 0 * u_a: no field step needed
             nx, ny, nz = field_step(px, py, pz, geo, par)
             uax, uay, uaz = nx - px, ny - py, nz - pz
         nhx, nhy, nhz = pred_hand[i, 0], pred_hand[i, 1], pred_hand[i, 2]

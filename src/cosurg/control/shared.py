@@ -294,6 +294,20 @@ class SharedController:
     def arbitration(self, policy: Arbitration) -> None:
         self._arbitration = policy
         self._builtin = None
+        self._par[0]["lean"] = False
+
+    @property
+    def outcome_only(self) -> bool:
+        """Whether the tick skips what a built-in "none" or "simple" never reads:
+        Algorithm 2's predicted track and the fuzzy inputs (``predicted_positions``,
+        ``planned_vector``, e, l, d and s are then NaN). The command, u_a and the
+        predicted hand are unchanged, bit for bit. Off by default; summary-only studies
+        set it (about 10x less work per tick in those modes)."""
+        return bool(self._par[0]["lean"])
+
+    @outcome_only.setter
+    def outcome_only(self, on: bool) -> None:
+        self._par[0]["lean"] = bool(on) and self._builtin is not None
 
     @property
     def compiled(self) -> bool:

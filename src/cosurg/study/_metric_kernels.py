@@ -118,3 +118,131 @@ def sosfilt(sos: FloatArray, x: FloatArray, zi: FloatArray, out: FloatArray) -> 
             zi[s, 1] = sos[s, 2] * x_cur - sos[s, 5] * x_new
             x_cur = x_new
         out[n] = x_cur
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def path_integrals(p: FloatArray, t: FloatArray, d: FloatArray) -> tuple[float, float]:
+    """Trapezoid integrals of the distances d (N,) over time t (N,) and over the arc
+    length of p (N, 3): (∫ d dt, ∫ d ds) (:func:`cosurg.study.metrics.integrated_path_error`)."""
+    time_int = arc_int = 0.0
+    for i in range(1, p.shape[0]):
+        d_mid = 0.5 * (d[i] + d[i - 1])
+        dx, dy, dz = p[i, 0] - p[i - 1, 0], p[i, 1] - p[i - 1, 1], p[i, 2] - p[i - 1, 2]
+        time_int += d_mid * (t[i] - t[i - 1])
+        arc_int += d_mid * math.sqrt(dx * dx + dy * dy + dz * dz)
+    return time_int, arc_int
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def first_entry(p: FloatArray, t: FloatArray, c: FloatArray, r: float) -> float:
+    """Time after t[0] where the piecewise-linear path p (N, 3) first reaches the sphere
+    |x - c| <= r: 0.0 if p[0] is inside, NaN if never
+    (:func:`cosurg.study.metrics.completion_time`)."""
+    r2 = r * r
+    q0x, q0y, q0z = p[0, 0] - c[0], p[0, 1] - c[1], p[0, 2] - c[2]
+    if q0x * q0x + q0y * q0y + q0z * q0z <= r2:
+        return 0.0
+    for i in range(p.shape[0] - 1):
+        qx, qy, qz = p[i, 0] - c[0], p[i, 1] - c[1], p[i, 2] - c[2]
+        dx, dy, dz = p[i + 1, 0] - p[i, 0], p[i + 1, 1] - p[i, 1], p[i + 1, 2] - p[i, 2]
+        # |q + s d|^2 = r^2 -> a s^2 + 2 b s + c0 = 0, the first root s in [0, 1]
+        a = dx * dx + dy * dy + dz * dz
+        b = qx * dx + qy * dy + qz * dz
+        c0 = qx * qx + qy * qy + qz * qz - r2
+        disc = b * b - a * c0
+        if a > 0.0 and disc >= 0.0 and c0 > 0.0:
+            s = (-b - math.sqrt(disc)) / a
+            if 0.0 <= s <= 1.0:
+                return t[i] + s * (t[i + 1] - t[i]) - t[0]
+    return np.nan
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def gradient_speed(p: FloatArray, t: FloatArray, out: FloatArray) -> None:
+    """|dp/dt| (N,) of p (N, 3), N >= 3, at times t: ``numpy.gradient(p, t, axis=0,
+    edge_order=2)``'s second-order differences for non-uniform spacing, then the norm
+    (:func:`cosurg.study.metrics.speed_profile`)."""
+    n = p.shape[0]
+    for i in range(n):
+        if i == 0:
+            h1, h2 = t[1] - t[0], t[2] - t[1]
+            a = -(2.0 * h1 + h2) / (h1 * (h1 + h2))
+            b = (h1 + h2) / (h1 * h2)
+            c = -h1 / (h2 * (h1 + h2))
+            j = 0
+        elif i == n - 1:
+            h1, h2 = t[n - 2] - t[n - 3], t[n - 1] - t[n - 2]
+            a = h2 / (h1 * (h1 + h2))
+            b = -(h2 + h1) / (h1 * h2)
+            c = (2.0 * h2 + h1) / (h2 * (h1 + h2))
+            j = n - 3
+        else:
+            h1, h2 = t[i] - t[i - 1], t[i + 1] - t[i]
+            a = -h2 / (h1 * (h1 + h2))
+            b = (h2 - h1) / (h1 * h2)
+            c = h1 / (h2 * (h1 + h2))
+            j = i - 1
+        s = 0.0
+        for k in range(3):
+            g = a * p[j, k] + b * p[j + 1, k] + c * p[j + 2, k]
+            s += g * g
+        out[i] = math.sqrt(s)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def spectral_arc(spec: NDArray[np.complex128], df_hz: float, fc_hz: float, th: float) -> float:
+    """SPARC from the zero-padded spectrum ``spec`` (rfft bins df_hz apart): minus the
+    arc length of |spec| / max |spec| over the bins <= fc_hz from the first to the last
+    reaching ``th``, frequency normalised by that range; NaN if max |spec| is 0, -inf
+    if fewer than 2 bins reach ``th`` (:func:`cosurg.study.metrics.sparc`).
+    |z| is sqrt(re² + im²), not hypot (slower; the same to an ulp here)."""
+    n = spec.shape[0]
+    peak2 = 0.0
+    for i in range(n):
+        z = spec[i]
+        peak2 = max(peak2, z.real * z.real + z.imag * z.imag)
+    if peak2 == 0.0:
+        return np.nan
+    peak = math.sqrt(peak2)
+    first = last = -1
+    for i in range(n):
+        if i * df_hz > fc_hz:
+            break
+        z = spec[i]
+        if math.sqrt(z.real * z.real + z.imag * z.imag) / peak >= th:
+            first = i if first < 0 else first
+            last = i
+    if first < 0 or last == first:
+        return -np.inf
+    span = last * df_hz - first * df_hz
+    arc = 0.0
+    z = spec[first]
+    m_prev = math.sqrt(z.real * z.real + z.imag * z.imag) / peak
+    for i in range(first + 1, last + 1):
+        z = spec[i]
+        m = math.sqrt(z.real * z.real + z.imag * z.imag) / peak
+        df = (i * df_hz - (i - 1) * df_hz) / span
+        dm = m - m_prev
+        arc += math.sqrt(df * df + dm * dm)
+        m_prev = m
+    return -arc
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def hold_stats(
+    alpha: FloatArray, rule: NDArray[np.int64], t: FloatArray
+) -> tuple[float, float, int]:
+    """Zero-order-hold mean of alpha, its time share above 0.5, and the number of
+    changes of ``rule`` (:func:`cosurg.study.metrics.alpha_stats`)."""
+    total = mean = above = 0.0
+    for i in range(alpha.shape[0] - 1):
+        w = t[i + 1] - t[i]
+        total += w
+        mean += alpha[i] * w
+        if alpha[i] > 0.5:
+            above += w
+    switches = 0
+    for i in range(1, rule.shape[0]):
+        if rule[i] != rule[i - 1]:
+            switches += 1
+    return mean / total, above / total, switches

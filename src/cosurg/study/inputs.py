@@ -231,10 +231,13 @@ def report_modes(trials: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
 
 
 def compute_stats(
-    trials: Sequence[Mapping[str, Any]], modes: Sequence[str] = DEFAULT_MODES
+    trials: Sequence[Mapping[str, Any]],
+    modes: Sequence[str] = DEFAULT_MODES,
+    *,
+    within: bool = True,
 ) -> tuple[MetricSummary, ...]:
     """:func:`~cosurg.study.stats.metric_summary` over ``modes`` per task and metric with
-    enough data."""
+    enough data (``within``: with the Friedman tests)."""
     tasks = list(dict.fromkeys(str(r.get("task")) for r in trials))
     out = []
     for task in tasks:
@@ -242,7 +245,7 @@ def compute_stats(
             if not any(metric in r for r in trials):
                 continue
             try:
-                out.append(metric_summary(trials, task, metric, tuple(modes)))
+                out.append(metric_summary(trials, task, metric, tuple(modes), within=within))
             except DataError:
                 continue  # fewer than two modes with data: the tables say "no data"
     return tuple(out)

@@ -25,6 +25,7 @@ Reference: S. Balasubramanian, A. Melendez-Calderon, A. Roby-Brami, E. Burdet,
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -156,12 +157,12 @@ def integrated_path_error(positions: ArrayLike, t: ArrayLike, reference: ArrayLi
     Returns:
         ``PathError(time_mm_s, arc_mm2)``: ∫ d dt [mm·s] and ∫ d ds [mm²].
     """
+    from cosurg.study._metric_kernels import path_integrals
+
     p = _positions("positions", positions, min_len=2)
     tt = _times(t, p.shape[0])
-    d = distance_to_polyline(p, reference)
-    d_mid = 0.5 * (d[1:] + d[:-1])
-    ds = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    return PathError(float(np.sum(d_mid * np.diff(tt))), float(np.sum(d_mid * ds)))
+    time_int, arc_int = path_integrals(p, tt, distance_to_polyline(p, reference))
+    return PathError(float(time_int), float(arc_int))
 
 
 def completion_time(positions: ArrayLike, t: ArrayLike, target: ArrayLike, radius: float) -> float:
@@ -183,27 +184,13 @@ def completion_time(positions: ArrayLike, t: ArrayLike, target: ArrayLike, radiu
         is never reached (keeps metric arrays numeric; :mod:`cosurg.study.stats` drops
         and counts NaNs).
     """
+    from cosurg.study._metric_kernels import first_entry
+
     p = _positions("positions", positions)
     tt = _times(t, p.shape[0])
     c = as_point_mm(target, "target")
     r = _positive("radius", radius)
-    q0 = p[:-1] - c
-    dq = np.diff(p, axis=0)
-    # |q0 + s dq|^2 = r^2  ->  A s^2 + 2 B s + C = 0, first root s1 in [0, 1].
-    a = np.einsum("ik,ik->i", dq, dq)
-    b = np.einsum("ik,ik->i", q0, dq)
-    c0 = np.einsum("ik,ik->i", q0, q0) - r * r
-    if float(np.sum((p[0] - c) ** 2)) <= r * r:
-        return 0.0
-    disc = b * b - a * c0
-    ok = (a > 0.0) & (disc >= 0.0) & (c0 > 0.0)
-    s1 = np.full_like(a, np.inf)
-    s1[ok] = (-b[ok] - np.sqrt(disc[ok])) / a[ok]
-    hit = np.flatnonzero(ok & (s1 >= 0.0) & (s1 <= 1.0))
-    if hit.size == 0:
-        return float("nan")
-    k = int(hit[0])
-    return float(tt[k] + s1[k] * (tt[k + 1] - tt[k]) - tt[0])
+    return float(first_entry(p, tt, c, r))
 
 
 def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:
@@ -216,9 +203,13 @@ def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:
     Returns:
         (N,) speed [mm/s].
     """
+    from cosurg.study._metric_kernels import gradient_speed
+
     p = _positions("positions", positions, min_len=3)
     tt = _times(t, p.shape[0])
-    return np.asarray(np.linalg.norm(np.gradient(p, tt, axis=0, edge_order=2), axis=1))
+    out = np.empty(p.shape[0])
+    gradient_speed(p, tt, out)
+    return out
 
 
 def ldlj(speed: ArrayLike, dt: float, *, lowpass_hz: float | None = None, order: int = 4) -> float:
@@ -340,26 +331,20 @@ def sparc(
     th = _positive("amp_threshold", amp_threshold)
     if pad_level < 0:
         raise ConfigError(f"pad_level: expected >= 0, got {pad_level}")
+    from cosurg.study._metric_kernels import spectral_arc
+
     nfft = 2 ** (int(np.ceil(np.log2(v.shape[0]))) + pad_level)
-    mag = np.abs(np.fft.rfft(v, nfft))
-    peak = float(np.max(mag))
-    if peak == 0.0:
+    value = float(spectral_arc(np.fft.rfft(v, nfft), rate / nfft, fc, th))
+    if math.isnan(value):
         raise UndefinedMetricError(
             "speed: all zero, SPARC is undefined for a movement with no motion"
         )
-    freq = np.arange(mag.shape[0]) * (rate / nfft)
-    keep = freq <= fc
-    f_sel, m_sel = freq[keep], mag[keep] / peak
-    above = np.flatnonzero(m_sel >= th)
-    if above.size < 2:
+    if value == -math.inf:
         raise UndefinedMetricError(
             f"speed: fewer than 2 spectral bins below fc_hz={fc:g} Hz reach "
             f"amp_threshold={th:g}; SPARC is undefined (raise pad_level or fc_hz)"
         )
-    f_sel = f_sel[above[0] : above[-1] + 1]
-    m_sel = m_sel[above[0] : above[-1] + 1]
-    df = np.diff(f_sel) / (f_sel[-1] - f_sel[0])
-    return float(-np.sum(np.sqrt(df * df + np.diff(m_sel) ** 2)))
+    return value
 
 
 def prediction_error(predicted: ArrayLike, positions: ArrayLike) -> float:
@@ -407,10 +392,9 @@ def alpha_stats(alpha: ArrayLike, rule_index: ArrayLike, t: ArrayLike) -> AlphaS
         raise DataError(
             f"rule_index: expected integers of shape {a.shape}, got {rules.dtype} {rules.shape}"
         )
-    w = np.diff(_times(t, a.shape[0]))
-    total = float(np.sum(w))
-    return AlphaStats(
-        mean=float(np.sum(a[:-1] * w) / total),
-        share_above_half=float(np.sum(w[a[:-1] > 0.5]) / total),
-        n_switches=int(np.count_nonzero(np.diff(rules))),
+    from cosurg.study._metric_kernels import hold_stats
+
+    mean, above, switches = hold_stats(
+        a, np.ascontiguousarray(rules, dtype=np.int64), _times(t, a.shape[0])
     )
+    return AlphaStats(mean=float(mean), share_above_half=float(above), n_switches=int(switches))

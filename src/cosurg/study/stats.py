@@ -6,13 +6,18 @@ The modes are the paper's three (:data:`DEFAULT_MODES`) unless a study adds more
 For each task and metric:
 
 - **Kruskal-Wallis** across the modes on all trials (the paper's analysis), with
-  **Dunn's multiple comparisons**: ``scikit_posthocs.posthoc_dunn(..., p_adjust="bonferroni")``,
-  the adjustment of GraphPad Prism's "Dunn's multiple comparisons test". Effect sizes:
+  **Dunn's multiple comparisons**, Bonferroni-adjusted, the adjustment of GraphPad
+  Prism's "Dunn's multiple comparisons test": the formulas of ``scipy.stats.kruskal``
+  and ``scikit_posthocs.posthoc_dunn(..., p_adjust="bonferroni")`` from one ranking
+  (:func:`rank_tests`; tested against both libraries). Effect sizes:
   epsilon² = H / ((n² - 1)/(n + 1)) overall, Cliff's delta per pair.
 - **Friedman** for the within-subject design, blocks being the (participant, path) pairs
   measured under every mode, with **Wilcoxon signed-rank** post-hoc tests (two-sided,
   ``zero_method="wilcox"``, scipy's ``method="auto"``; Bonferroni: p × number of pairs,
   capped at 1). Effect sizes: Kendall's W overall, matched-pairs rank-biserial per pair.
+  Summary-only studies, whose findings use Kruskal-Wallis and Dunn only, leave it out
+  (``within=False``: a Friedman result with ``p = nan`` and the note
+  "not run").
 - Medians and interquartile ranges per mode (``numpy.percentile``, linear interpolation).
 
 Effect-size signs: for a pair (a, b), positive means a tends to be larger than b.
@@ -39,6 +44,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import special
 from scipy import stats as ss
 
 from cosurg.errors import DataError
@@ -182,6 +188,57 @@ def _summary(mode: str, values: FloatArray) -> GroupSummary:
     return GroupSummary(mode, int(values.size), float(med), float(q1), float(q3))
 
 
+def average_ranks(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Ranks of x (ties get their average rank, as ``scipy.stats.rankdata``) and the
+    size of each group of tied values, as floats ((n,), (n_distinct,))."""
+    order = np.argsort(x, kind="mergesort")
+    s = x[order]
+    edges = np.flatnonzero(np.concatenate(([True], s[1:] != s[:-1], [True])))
+    counts = np.diff(edges)
+    ranks = np.empty(x.size)
+    ranks[order] = np.repeat((edges[:-1] + edges[1:] + 1) * 0.5, counts)
+    return ranks, counts.astype(np.float64)
+
+
+def rank_tests(
+    sizes: Sequence[int], pooled: FloatArray
+) -> tuple[float, float, FloatArray, FloatArray]:
+    """Kruskal-Wallis and Dunn's test (Bonferroni) from one ranking of the pooled values.
+
+    The formulas of ``scipy.stats.kruskal`` (tie-corrected H, chi² survival) and of
+    ``scikit_posthocs.posthoc_dunn(p_adjust="bonferroni")`` (Glantz's tie correction;
+    p × number of pairs, capped at 1), computed directly: those two take ~3 ms and
+    ~22 ms a call here (argument handling, a pandas frame), ~55 ms of the ~62 ms a
+    summary-only study's trial costs, and this takes ~60 µs. tests/study/test_stats.py
+    checks it against both libraries.
+
+    Args:
+        sizes: the k group sizes (each >= 1), in the order of ``pooled``.
+        pooled: (sum(sizes),) the groups' values one after the other, not all equal.
+
+    Returns:
+        ``(H, p, mean_ranks (k,), p_adj)``; ``p_adj`` holds the pairs in
+        ``itertools.combinations`` order.
+    """
+    n = int(pooled.size)
+    ranks, t = average_ranks(pooled)
+    tie_sum = float(np.sum(t**3 - t))
+    bounds = np.cumsum([0, *sizes])
+    ns = np.asarray(sizes, dtype=np.float64)
+    sums = np.array([np.sum(ranks[bounds[i] : bounds[i + 1]]) for i in range(len(sizes))])
+    h = 12.0 / (n * (n + 1)) * float(np.sum(sums**2 / ns)) - 3 * (n + 1)
+    h /= 1.0 - tie_sum / (n**3 - n)
+    p = float(special.chdtrc(len(sizes) - 1, h))
+    mean = sums / ns
+    pairs = np.array(list(combinations(range(len(sizes)), 2)), dtype=np.intp)
+    i, j = pairs[:, 0], pairs[:, 1]
+    z = np.abs(mean[i] - mean[j]) / np.sqrt(
+        (n * (n + 1.0) / 12.0 - tie_sum / (12.0 * (n - 1))) * (1.0 / ns[i] + 1.0 / ns[j])
+    )
+    p_adj = np.minimum(2.0 * special.ndtr(-z) * float(i.size), 1.0)
+    return float(h), p, mean, p_adj
+
+
 def kruskal_dunn(groups: Mapping[str, ArrayLike]) -> TestResult:
     """Kruskal-Wallis across groups with Dunn's multiple comparisons (Bonferroni).
 
@@ -223,28 +280,18 @@ def kruskal_dunn(groups: Mapping[str, ArrayLike]) -> TestResult:
         notes.append("all values identical: no rank test possible, p reported as 1")
         pw = tuple(PairwiseResult(a, b, 0.0, 1.0, "ns", 0.0) for a, b in pairs)
         return TestResult(name, posthoc, math.nan, df, 1.0, "ns", n, math.nan, pw, "; ".join(notes))
-    # Imported here: scikit-posthocs pulls in pandas and its plotting (~0.5 s).
-    import pandas as pd
-    import scikit_posthocs as sp
-
-    h, p = ss.kruskal(*clean.values())
-    frame = pd.DataFrame(
-        {"value": pooled, "mode": np.repeat(list(clean), [v.size for v in clean.values()])}
-    )
-    p_adj = sp.posthoc_dunn(frame, val_col="value", group_col="mode", p_adjust="bonferroni")
-    ranks = ss.rankdata(pooled)
-    bounds = np.cumsum([0] + [v.size for v in clean.values()])
-    mean_rank = {m: float(np.mean(ranks[bounds[i] : bounds[i + 1]])) for i, m in enumerate(clean)}
+    h, p, mean, p_adj = rank_tests([v.size for v in clean.values()], pooled)
+    index = {m: i for i, m in enumerate(clean)}
     pw = tuple(
         PairwiseResult(
             a,
             b,
-            mean_rank[a] - mean_rank[b],
-            float(p_adj.loc[a, b]),
-            stars(float(p_adj.loc[a, b])),
+            float(mean[index[a]] - mean[index[b]]),
+            float(p_adj[q]),
+            stars(float(p_adj[q])),
             cliffs_delta(clean[a], clean[b]),
         )
-        for a, b in pairs
+        for q, (a, b) in enumerate(pairs)
     )
     return TestResult(
         name,
@@ -335,6 +382,8 @@ def metric_summary(
     task: object,
     metric: str,
     modes: Sequence[str] = DEFAULT_MODES,
+    *,
+    within: bool = True,
 ) -> MetricSummary:
     """Medians, Kruskal-Wallis + Dunn and Friedman + Wilcoxon for one task and metric.
 
@@ -343,6 +392,7 @@ def metric_summary(
         task: the task label (compared as a string).
         metric: the metric key.
         modes: the modes to compare, in table order; rows of other modes are ignored.
+        within: run Friedman + Wilcoxon (False: a result with ``p = nan``, "not run").
 
     Raises:
         DataError: a row lacks a key, a (participant, mode, path) appears twice in the
@@ -373,8 +423,15 @@ def metric_summary(
         kw = kruskal_dunn(arrays)
     except DataError as e:
         raise DataError(f"task {task!r}, metric {metric!r}: {e}") from None
-    table = np.array([[c.get(m, math.nan) for m in modes] for c in cells.values()])
-    fr = friedman_wilcoxon(table.reshape(-1, len(modes)), modes)
+    if within:
+        table = np.array([[c.get(m, math.nan) for m in modes] for c in cells.values()])
+        fr = friedman_wilcoxon(table.reshape(-1, len(modes)), modes)
+    else:
+        k = len(modes)
+        fr = TestResult(
+            "Friedman", "Wilcoxon signed-rank (Bonferroni)", math.nan, k - 1, math.nan,
+            "n/a", 0, math.nan, (), "not run (within=False)",
+        )  # fmt: skip
     groups = tuple(_summary(m, a[~np.isnan(a)]) for m, a in arrays.items())
     return MetricSummary(str(task), metric, groups, kw, fr)
 

@@ -183,7 +183,9 @@ def _task(spec: TrialSpec, task_config: TaskConfig) -> TrajectoryFollowTask:
     if hit is not None:
         _TASKS.move_to_end(key)
         return hit[0]
-    task = TrajectoryFollowTask(ref, plan, spec.mode, spec.disturbance, task_config)
+    task = TrajectoryFollowTask(
+        ref, plan, spec.mode, spec.disturbance, task_config, outcome_only=True
+    )
     size = sum(a.nbytes for a in vars(task).values() if isinstance(a, np.ndarray))
     while _TASKS and sum(n for _, n in _TASKS.values()) + size > _MAX_TASK_BYTES:
         _TASKS.popitem(last=False)[1][0].close()
@@ -273,7 +275,7 @@ def run_summary_study(task: StudyTask) -> StudySummary:
         run_summary_trial(plan, config, task.paths[plan.path], people[plan.participant])
         for plan in design(config)
     )
-    stats = compute_stats(trials, config.mode_labels)
+    stats = compute_stats(trials, config.mode_labels, within=False)  # the findings use KW + Dunn
     inputs = ReportInputs(
         study={"config": config.to_dict(), "seed": config.seed},
         trials=trials,

@@ -70,8 +70,10 @@ def task_tick(
     t_rec[k] = t
     cx, cy, cz = vec[0, 0], vec[0, 1], vec[0, 2]
     cmd_rec[k, 0], cmd_rec[k, 1], cmd_rec[k, 2] = cx, cy, cz
-    pred_rec[k] = pred_tool
-    pred_hand_rec[k] = pred_hand
+    for i in range(pred_tool.shape[0]):  # loops: numba's slice assignment costs ~1 us
+        for a in range(3):
+            pred_rec[k, i, a] = pred_tool[i, a]
+            pred_hand_rec[k, i, a] = pred_hand[i, a]
     ua_rec[k, 0], ua_rec[k, 1], ua_rec[k, 2] = vec[1, 0], vec[1, 1], vec[1, 2]
     alpha_rec[k] = cs[C.C_ALPHA]
     rule_rec[k] = int(cs[C.C_RULE])
@@ -81,19 +83,21 @@ def task_tick(
         pose[i, 3] = frame[i, 0] * px + frame[i, 1] * py + frame[i, 2] * pz + frame[i, 3]
     off = task[9]
     code, _ = R.solve(pose, goal, q_home, lo, hi, off, qout, qs, work)
-    goal[:] = qout
+    for i in range(6):
+        goal[i] = qout[i]
     clamped_rec[k] = code != R.OK
     # robot.step(period): the setpoint moves toward the goal within the speed limits
     R.rate_limit(setpoint, goal, max_step, setpoint)
     task[10] += period
-    q_rec[k] = setpoint
+    for i in range(6):
+        q_rec[k, i] = setpoint[i]
     R.fk(setpoint, off, work)  # measured_cp, then TaskFrame.position_into
     mx = work[0, 3] - frame[0, 3]
     my = work[1, 3] - frame[1, 3]
     mz = work[2, 3] - frame[2, 3]
     for i in range(3):
         tool[i] = (frame[0, i] * mx + frame[1, i] * my + frame[2, i] * mz) * MM_PER_M
-    meas_rec[k] = tool
+    meas_rec[k, 0], meas_rec[k, 1], meas_rec[k, 2] = tool[0], tool[1], tool[2]
     ex, ey, ez = tool[0] - task[6], tool[1] - task[7], tool[2] - task[8]
     if ex * ex + ey * ey + ez * ez <= task[5]:
         return SUCCESS

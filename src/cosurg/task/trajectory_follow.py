@@ -188,6 +188,9 @@ class TrajectoryFollowTask:
         config: trial settings.
         robot: a backend to use (reset at every :meth:`reset`, never closed here);
             None creates ``config.backend`` (closed by :meth:`close`).
+        outcome_only: record only what :func:`~cosurg.study.outcome.trial_outcome`
+            reads (:attr:`SharedController.outcome_only`: with "none" or "simple" the
+            record's ``predicted`` is NaN); the trial is the same, bit for bit.
 
     Raises:
         ConfigError: the start or target lies outside the workspace, or the start
@@ -202,6 +205,8 @@ class TrajectoryFollowTask:
         disturbance: bool,
         config: TaskConfig | None = None,
         robot: RobotBackend | None = None,
+        *,
+        outcome_only: bool = False,
     ) -> None:
         self.config = cfg = config if config is not None else TaskConfig()
         self.reference_mm = _path_array(reference_mm, "reference_mm")
@@ -229,6 +234,7 @@ class TrajectoryFollowTask:
             period_s=cfg.period_s,
             workspace=cfg.workspace,
         )
+        self.controller.outcome_only = outcome_only
         self.reference_path = Polyline(self.reference_mm)
         self._owns_robot = robot is None
         self.robot = make_robot(cfg.backend) if robot is None else robot

@@ -1,6 +1,6 @@
 """Sweep benchmark: summary-only simulated trials per second, per executor.
 
-    python benchmarks/bench_sweep.py [--studies 6] [--participants 1] [--cache DIR] [--no-ray]
+    python benchmarks/bench_sweep.py [--studies 6] [--participants 5] [--cache DIR] [--no-ray]
 
 Runs the same ``--studies`` summary-only studies (``--participants`` each, the default
 protocol: 24 trials per participant, default task settings, kinematic backend) on
@@ -46,7 +46,7 @@ def _bench(ex: Executor, warm: list[StudyTask], tasks: list[StudyTask]) -> tuple
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--studies", type=int, default=6)
-    ap.add_argument("--participants", type=int, default=1)
+    ap.add_argument("--participants", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default=".cache/bench-sweep")
     ap.add_argument("--no-ray", action="store_true")

@@ -359,7 +359,8 @@ def test_outcome_only_changes_no_command_and_drops_only_the_unread_parts(
     for h in hands[1:]:
         a, b = full.step(h).copy(), lean.step(h).copy()
         assert np.array_equal(a, b)
-        assert np.array_equal(full.u_a, lean.u_a) and full.alpha == lean.alpha
+        assert full.alpha == lean.alpha
+        assert np.array_equal(full.u_a, lean.u_a) or (mode == "none" and np.isnan(lean.u_a).all())
         assert np.array_equal(full.predicted_hand, lean.predicted_hand)
         if mode == "auto":
             assert np.array_equal(full.predicted_positions, lean.predicted_positions)

@@ -364,7 +364,8 @@ def horizon(
     ``pred_hand`` already holds the prediction), runs Algorithm 2 from the tool at
     x0 into ``pred_tool`` (m, 3), and writes u_a(1) and the planned vector w into
     rows 1 and 4 of ``vec``. With ``par[0].lean`` and a policy other than "auto", only
-    u_a(1): ``pred_tool``, w and the fuzzy inputs are NaN.
+    u_a(1) ("simple"; "none" returns zeros and records NaN): ``pred_tool``, w and the
+    fuzzy inputs are NaN.
 
     Returns:
         ``(e_deg, l_mm, d_mm, s_mm, u_ax, u_ay, u_az)``: the fuzzy inputs, the arc
@@ -388,9 +389,13 @@ def horizon(
         )
         lms_predict(w, x, last, win, increments, pred_hand)
     if p.lean and p.arb != ARB_AUTO:  # only u_a(1) is used: no horizon, no fuzzy inputs
-        nx, ny, nz = field_step(x0, y0, z0, geo, par)
-        ua0x, ua0y, ua0z = nx - x0, ny - y0, nz - z0
-        vec[1, 0], vec[1, 1], vec[1, 2] = ua0x, ua0y, ua0z
+        if p.arb == ARB_NONE:  # alpha = 0: the command adds 0 * u_a(1)
+            ua0x = ua0y = ua0z = 0.0
+            vec[1, 0], vec[1, 1], vec[1, 2] = np.nan, np.nan, np.nan
+        else:
+            nx, ny, nz = field_step(x0, y0, z0, geo, par)
+            ua0x, ua0y, ua0z = nx - x0, ny - y0, nz - z0
+            vec[1, 0], vec[1, 1], vec[1, 2] = ua0x, ua0y, ua0z
         for i in range(pred_tool.shape[0]):
             pred_tool[i, 0], pred_tool[i, 1], pred_tool[i, 2] = np.nan, np.nan, np.nan
         vec[4, 0], vec[4, 1], vec[4, 2] = np.nan, np.nan, np.nan

@@ -300,8 +300,9 @@ class SharedController:
     def outcome_only(self) -> bool:
         """Whether the tick skips what a built-in "none" or "simple" never reads:
         Algorithm 2's predicted track and the fuzzy inputs (``predicted_positions``,
-        ``planned_vector``, e, l, d and s are then NaN). The command, u_a and the
-        predicted hand are unchanged, bit for bit. Off by default; summary-only studies
+        ``planned_vector``, e, l, d and s are then NaN), and with "none" u_a (NaN: it
+        enters the command times alpha = 0). The command, alpha and the predicted
+        hand are unchanged, bit for bit. Off by default; summary-only studies
         set it (about 10x less work per tick in those modes)."""
         return bool(self._par[0]["lean"])
 

@@ -67,6 +67,22 @@ def distance_to_segments(
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
+def distance_to_polyline_into(p: FloatArray, ref: FloatArray, out: FloatArray) -> None:
+    """Distance from each point p (N, 3) to the polyline ref (M, 3), M >= 2, into out (N,)."""
+    n_seg = ref.shape[0] - 1
+    a = np.empty((n_seg, 3))
+    ab = np.empty((n_seg, 3))
+    inv_len2 = np.empty(n_seg)
+    for j in range(n_seg):
+        for k in range(3):
+            a[j, k] = ref[j, k]
+            ab[j, k] = ref[j + 1, k] - ref[j, k]
+        len2 = ab[j, 0] * ab[j, 0] + ab[j, 1] * ab[j, 1] + ab[j, 2] * ab[j, 2]
+        inv_len2[j] = 1.0 / len2 if len2 > 0.0 else 0.0
+    distance_to_segments(p, a, ab, inv_len2, out)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
 def _block_min(
     qx: float, qy: float, qz: float, b: int, a: FloatArray, ab: FloatArray,
     inv_len2: FloatArray, best: float,
@@ -246,3 +262,12 @@ def hold_stats(
         if rule[i] != rule[i - 1]:
             switches += 1
     return mean / total, above / total, switches
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def finite_increasing(t: FloatArray) -> bool:
+    """Whether t (N,) is finite and strictly increasing."""
+    for i in range(t.shape[0]):
+        if not math.isfinite(t[i]) or (i and not t[i] > t[i - 1]):
+            return False
+    return True

@@ -90,7 +90,9 @@ def _times(t: ArrayLike, n: int) -> FloatArray:
     a = np.asarray(t, dtype=np.float64)
     if a.shape != (n,):
         raise DataError(f"t: expected shape ({n},) to match the positions, got {a.shape}")
-    if not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0.0):
+    from cosurg.study._metric_kernels import finite_increasing
+
+    if not finite_increasing(a):
         raise DataError("t: expected finite, strictly increasing times [s]")
     return a
 
@@ -128,18 +130,14 @@ def distance_to_polyline(points: ArrayLike, polyline: ArrayLike) -> FloatArray:
     Returns:
         (N,) distances [mm].
     """
+    from cosurg.study._metric_kernels import distance_to_polyline_into
+
     p = _positions("points", points)
     ref = _positions("reference", polyline)
     if ref.shape[0] == 1:
         ref = np.vstack([ref, ref])
-    a = np.ascontiguousarray(ref[:-1])
-    ab = ref[1:] - a
-    len2 = np.einsum("sk,sk->s", ab, ab)
-    inv_len2 = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
     out = np.empty(p.shape[0])
-    from cosurg.study._metric_kernels import distance_to_segments
-
-    distance_to_segments(np.ascontiguousarray(p), a, ab, inv_len2, out)
+    distance_to_polyline_into(p, ref, out)
     return out
 
 

@@ -446,7 +446,7 @@ class SimulatedParticipant:
         need = (int(self._si[K.I_C]) + 2 * n_reads - 1) // K.TRIPLES + 1
         if need > self._noise.shape[0]:
             more = self._rng.standard_normal((need - self._noise.shape[0], K.NOISE_BLOCK))
-            self._noise = np.concatenate([self._noise, more])
+            self._noise = np.concatenate([self._noise, more]) if self._noise.size else more
 
     def read(self, t_s: float, tool_mm: ArrayLike) -> FloatArray:
         """Hand position [mm, task frame] for time ``t_s`` given the measured tool [mm].

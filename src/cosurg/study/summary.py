@@ -27,7 +27,7 @@ import math
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -151,7 +151,7 @@ def run_summary_trial(
         record = run_trial_on(_task(spec, task_config), spec, device)
     finally:
         device.close()
-    row = asdict(plan)
+    row = {f.name: getattr(plan, f.name) for f in fields(plan)}  # asdict deep-copies: ~0.3 ms
     row.update(trial_outcome(record, shown, task_config, ldlj_lowpass_hz=config.ldlj_lowpass_hz))
     return row
 

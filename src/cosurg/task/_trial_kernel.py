@@ -56,7 +56,8 @@ def task_tick(
     """Tick k with the hand (hx, hy, hz) [mm]; returns RUNNING, SUCCESS or TIME_LIMIT.
 
     ``task`` holds (period_s, k_dist, dx, dy, dz, r2, tx, ty, tz, tip offset, the
-    robot's time_s, advanced by period_s as ``robot.step`` does); ``frame``
+    robot's time_s, advanced by period_s as ``robot.step`` does, 1.0 to record all,
+    0.0 for only what the trial's outcome reads); ``frame``
     (3, 4) is [R | t] of T_base_task (t in m); ``tool`` (3,) the measured tip [mm],
     updated.
     """
@@ -69,12 +70,16 @@ def task_tick(
     held_rec[k] = False
     t_rec[k] = t
     cx, cy, cz = vec[0, 0], vec[0, 1], vec[0, 2]
-    cmd_rec[k, 0], cmd_rec[k, 1], cmd_rec[k, 2] = cx, cy, cz
-    for i in range(pred_tool.shape[0]):  # loops: numba's slice assignment costs ~1 us
+    record_all = task[11] != 0.0  # else outcome only: no command, track, u_a, q, clamp
+    for i in range(pred_hand.shape[0]):  # loops: numba's slice assignment costs ~1 us
         for a in range(3):
-            pred_rec[k, i, a] = pred_tool[i, a]
             pred_hand_rec[k, i, a] = pred_hand[i, a]
-    ua_rec[k, 0], ua_rec[k, 1], ua_rec[k, 2] = vec[1, 0], vec[1, 1], vec[1, 2]
+    if record_all:
+        cmd_rec[k, 0], cmd_rec[k, 1], cmd_rec[k, 2] = cx, cy, cz
+        for i in range(pred_tool.shape[0]):
+            for a in range(3):
+                pred_rec[k, i, a] = pred_tool[i, a]
+        ua_rec[k, 0], ua_rec[k, 1], ua_rec[k, 2] = vec[1, 0], vec[1, 1], vec[1, 2]
     alpha_rec[k] = cs[C.C_ALPHA]
     rule_rec[k] = int(cs[C.C_RULE])
     # TaskFrame.pose_into, then servo_cp
@@ -85,12 +90,14 @@ def task_tick(
     code, _ = R.solve(pose, goal, q_home, lo, hi, off, qout, qs, work)
     for i in range(6):
         goal[i] = qout[i]
-    clamped_rec[k] = code != R.OK
+    if record_all:
+        clamped_rec[k] = code != R.OK
     # robot.step(period): the setpoint moves toward the goal within the speed limits
     R.rate_limit(setpoint, goal, max_step, setpoint)
     task[10] += period
-    for i in range(6):
-        q_rec[k, i] = setpoint[i]
+    if record_all:
+        for i in range(6):
+            q_rec[k, i] = setpoint[i]
     R.fk(setpoint, off, work)  # measured_cp, then TaskFrame.position_into
     mx = work[0, 3] - frame[0, 3]
     my = work[1, 3] - frame[1, 3]

@@ -164,8 +164,16 @@ class TrialRecord:
 
 def trial_seeds(seed: int) -> tuple[np.random.Generator, int]:
     """(generator of the disturbance direction, device seed) from a trial's seed."""
-    dist_ss, dev_ss = np.random.SeedSequence(int(seed)).spawn(2)
-    return np.random.default_rng(dist_ss), int(dev_ss.generate_state(1)[0])
+    dist_ss, device_seed = _split_seed(int(seed))
+    return np.random.default_rng(dist_ss), device_seed
+
+
+@functools.lru_cache(maxsize=16)
+def _split_seed(seed: int) -> tuple[np.random.SeedSequence, int]:
+    """A trial seed's two children (a trial asks twice: its device, then its task; the
+    children are not mutated: ``default_rng`` only reads their state)."""
+    dist_ss, dev_ss = np.random.SeedSequence(seed).spawn(2)
+    return dist_ss, int(dev_ss.generate_state(1)[0])
 
 
 def disturbance_vector(rng: np.random.Generator, size_mm: float) -> FloatArray:
@@ -189,8 +197,9 @@ class TrajectoryFollowTask:
         robot: a backend to use (reset at every :meth:`reset`, never closed here);
             None creates ``config.backend`` (closed by :meth:`close`).
         outcome_only: record only what :func:`~cosurg.study.outcome.trial_outcome`
-            reads (:attr:`SharedController.outcome_only`: with "none" or "simple" the
-            record's ``predicted`` is NaN); the trial is the same, bit for bit.
+            reads: the record's ``predicted``, ``u_a``, ``commanded`` and ``q`` are NaN
+            and ``ik_clamped`` False, and the controller skips what only they need
+            (:attr:`SharedController.outcome_only`); the trial is the same, bit for bit.
 
     Raises:
         ConfigError: the start or target lies outside the workspace, or the start
@@ -279,7 +288,11 @@ class TrajectoryFollowTask:
         self._k = 0
         self.done = True
         self.success = False
-        self._task_par = np.zeros(11)
+        self._task_par = np.zeros(12)
+        self._record_all = not outcome_only
+        if outcome_only:  # never written: NaN (ik_clamped False), see the Args
+            for a in (self._pred, self._u_a, self._cmd, self._q):
+                a[:] = np.nan
         self._compiled: tuple[object, ...] | None = self._compiled_args()
 
     def _compiled_args(self) -> tuple[object, ...] | None:
@@ -371,6 +384,7 @@ class TrajectoryFollowTask:
         self._task_par[:] = (
             self._period, self._k_dist, *self._d, self._r2, self._tx, self._ty, self._tz,
             float(self.robot.kinematics.tip_offset_m), self.robot.time_s,
+            float(self._record_all),
         )  # fmt: skip
         self._device_seed = device_seed
         self.robot.reset(self._q_start)
@@ -416,20 +430,22 @@ class TrajectoryFollowTask:
         cmd = ctrl.hold(t) if hold else ctrl.step(h, t)
         self._held[k] = hold
         self._t[k] = t
-        self._cmd[k] = cmd
-        self._pred[k] = ctrl.predicted_positions
         self._pred_hand[k] = ctrl.predicted_hand
-        self._u_a[k] = ctrl.u_a
+        if self._record_all:
+            self._cmd[k] = cmd
+            self._pred[k] = ctrl.predicted_positions
+            self._u_a[k] = ctrl.u_a
         self._alpha[k] = ctrl.alpha
         self._rule[k] = ctrl.rule_index
         x, y, z = cmd.tolist()
         pose = self._pose
         self.frame.pose_into(x, y, z, pose)
         robot = self.robot
-        self._clamped[k] = robot.servo_cp(pose).clamped
+        clamped = robot.servo_cp(pose).clamped
         robot.step(self._period)
-        q = robot.measured_js()
-        self._q[k] = q
+        if self._record_all:
+            self._clamped[k] = clamped
+            self._q[k] = robot.measured_js()
         tool = self._tool
         self.frame.position_into(robot.measured_cp(), tool)
         self._meas[k] = tool
@@ -446,8 +462,11 @@ class TrajectoryFollowTask:
         """The record of the trial so far (copies, trimmed to the ticks run)."""
         n = self._k
 
+        unwritten = () if self._record_all else (self._pred, self._u_a, self._cmd, self._q)
+
         def cut(a: NDArray[_G]) -> NDArray[_G]:
-            out = a[:n].copy()
+            # buffers never written (outcome_only) are shared as views, the others copied
+            out = a[:n] if any(a is b for b in unwritten) else a[:n].copy()
             out.flags.writeable = False
             return out
 

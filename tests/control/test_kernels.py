@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -67,6 +68,29 @@ def test_closest_and_point_at_match_path(awkward: SharedController) -> None:
     s = np.r_[s, np.random.default_rng(3).uniform(0.0, path.length_mm, 50)]
     for si, ref in zip(s, path.point_at(s), strict=True):
         np.testing.assert_allclose(K.point_at(float(si), awkward._geo), ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [2, 3, 16, 17, 33, 401])
+def test_closest_is_the_first_nearest_segment_of_a_full_scan(n: int) -> None:
+    """The box pruning is exact: the same first nearest segment as scanning all of them,
+    on vertices (adjacent segments tie) and on repeated points (zero-length segments)."""
+    rng = np.random.default_rng(n)
+    pts = np.cumsum(rng.normal(scale=0.3, size=(n, 3)), axis=0)
+    pts = np.insert(pts, n // 2, pts[n // 2], axis=0)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    geo = K.make_geo(pts, np.zeros_like(pts), s)
+    a, ab = pts[:-1], np.diff(pts, axis=0)
+    dd = np.einsum("ij,ij->i", ab, ab)
+    inv = np.divide(1.0, dd, out=np.zeros_like(dd), where=dd > 0.0)
+    q = np.vstack([pts, pts[rng.integers(0, len(pts), 200)] + rng.normal(size=(200, 3))])
+    for p in q:
+        r = p - a
+        t = np.clip(np.einsum("ij,ij->i", r, ab) * inv, 0.0, 1.0)
+        d2 = np.einsum("ij,ij->i", r - t[:, None] * ab, r - t[:, None] * ab)
+        j_ref = int(np.flatnonzero(d2 <= d2.min() * (1 + 1e-12))[0])
+        d, *_, j, _ = K.closest(*p, geo)
+        assert d == pytest.approx(math.sqrt(d2.min()), rel=1e-12, abs=1e-12)
+        assert j == j_ref or d2[j] == pytest.approx(d2[j_ref], rel=1e-12, abs=1e-24)
 
 
 class PythonLMS:

@@ -15,8 +15,10 @@ Numerics, against the NumPy reference forms:
   (~1e-15 relative); the nearest point is the first minimum of the squared
   distances, found on their bit patterns (positive floats order like integers),
   as ``argmin`` does.
-* Closest point (:func:`closest`): every segment scanned in the direct form, then
-  the exact foot point on the first nearest one, as ``Polyline.closest``.
+* Closest point (:func:`closest`): the first nearest segment, every segment's distance
+  in the direct form but blocks of ``SEG_BLOCK`` skipped whose bounding box is
+  farther than the best so far (exact), then the exact foot point on it, as
+  ``Polyline.closest``.
 * LMS (:func:`lms_update`, :func:`lms_predict`): the loops of
   :class:`~cosurg.control.prediction.LMSPredictor` in the same operation order,
   without fastmath: bit-for-bit the former pure-Python arithmetic.
@@ -25,8 +27,10 @@ Array layouts. ``geo`` is one (12, N) float64 array per controller: rows 0-2 the
 path points x, y, z; rows 3-5 the eq. (8) direction at each point (zero from the
 last point's repeats on); rows 6-8 the segments ``p_{j+1} - p_j`` (last column
 zero); row 9 ``1 / |d_j|^2`` (0 for zero-length segments); row 10 the arc length
-at each point; row 11 scratch. ``par`` holds the scalars: a one-element record array
-of :data:`PARAMS_DTYPE` with named fields (see :func:`make_params`).
+at each point; row 11 scratch; rows 12-17, column b: the bounding box (lo x, y, z,
+hi x, y, z) of segments ``SEG_BLOCK * b`` up to ``SEG_BLOCK * (b + 1)``. ``par`` holds
+the scalars: a one-element record array of :data:`PARAMS_DTYPE` with named fields (see
+:func:`make_params`).
 """
 
 from __future__ import annotations
@@ -43,8 +47,9 @@ IntArray = NDArray[np.int64]
 FAR_MM = 1e9  # as cosurg.planning.potential_field.FAR_MM
 
 # Rows of ``geo``.
-G_ROWS = 12
-G_X, G_DIR, G_SEG, G_INV_DD, G_S, G_BUF = 0, 3, 6, 9, 10, 11
+G_ROWS = 18
+G_X, G_DIR, G_SEG, G_INV_DD, G_S, G_BUF, G_BOX = 0, 3, 6, 9, 10, 11, 12
+SEG_BLOCK = 16  # segments per bounding box (rows G_BOX..G_BOX + 5)
 
 PARAMS_DTYPE = np.dtype(
     [
@@ -92,7 +97,7 @@ _jit_vector = njit(cache=True, error_model="numpy", nogil=True, fastmath={"reass
 
 
 def make_geo(points: FloatArray, directions: FloatArray, s_mm: FloatArray) -> FloatArray:
-    """The (12, N) ``geo`` array for a path (see the module docstring).
+    """The (18, N) ``geo`` array for a path (see the module docstring).
 
     Args:
         points: (N, 3) path points [mm].
@@ -108,6 +113,10 @@ def make_geo(points: FloatArray, directions: FloatArray, s_mm: FloatArray) -> Fl
     dd = np.einsum("ij,ij->i", seg, seg)
     geo[G_INV_DD, : n - 1] = np.divide(1.0, dd, out=np.zeros_like(dd), where=dd > 0.0)
     geo[G_S] = s_mm
+    for b in range(-(-(n - 1) // SEG_BLOCK)):
+        box = points[SEG_BLOCK * b : min(SEG_BLOCK * (b + 1), n - 1) + 1]
+        geo[G_BOX : G_BOX + 3, b] = box.min(axis=0)
+        geo[G_BOX + 3 : G_BOX + 6, b] = box.max(axis=0)
     return geo
 
 
@@ -134,14 +143,16 @@ def _path_sum(
     return sx, sy, sz
 
 
-@_jit_vector
-def _segment_dist2(px: float, py: float, pz: float, geo: FloatArray) -> None:
-    """Squared distance from p to every segment, into the buffer (its last entry: inf)."""
+@_jit
+def _block_closest(
+    px: float, py: float, pz: float, geo: FloatArray, b: int, best: float, j_best: int
+) -> tuple[float, int]:
+    """(squared distance, index) of the first nearest segment of block b to p, or
+    ``(best, j_best)`` if none is nearer (an equal one with a smaller index wins)."""
     xs, ys, zs = geo[G_X], geo[G_X + 1], geo[G_X + 2]
     ex, ey, ez = geo[G_SEG], geo[G_SEG + 1], geo[G_SEG + 2]
-    inv, buf = geo[G_INV_DD], geo[G_BUF]
-    n = xs.shape[0]
-    for j in range(n - 1):
+    inv = geo[G_INV_DD]
+    for j in range(SEG_BLOCK * b, min(SEG_BLOCK * (b + 1), xs.shape[0] - 1)):
         rx = px - xs[j]
         ry = py - ys[j]
         rz = pz - zs[j]
@@ -150,8 +161,10 @@ def _segment_dist2(px: float, py: float, pz: float, geo: FloatArray) -> None:
         rx -= t * ex[j]
         ry -= t * ey[j]
         rz -= t * ez[j]
-        buf[j] = rx * rx + ry * ry + rz * rz
-    buf[n - 1] = np.inf
+        d2 = rx * rx + ry * ry + rz * rz
+        if d2 < best or (d2 == best and j < j_best):
+            best, j_best = d2, j
+    return best, j_best
 
 
 @_jit
@@ -218,8 +231,22 @@ def closest(
     Returns:
         ``(distance_mm, cx, cy, cz, segment, s_mm)``.
     """
-    _segment_dist2(px, py, pz, geo)
-    j = _first_min(geo[G_BUF])
+    # Exact: the blocks by their box's distance; one farther than the best so far
+    # (with a margin far above rounding) cannot hold the first nearest segment.
+    n_blk = -(-(geo.shape[1] - 1) // SEG_BLOCK)
+    buf = geo[G_BUF]
+    first, first_d = 0, np.inf
+    for b in range(n_blk):
+        ex = max(geo[G_BOX, b] - px, 0.0, px - geo[G_BOX + 3, b])
+        ey = max(geo[G_BOX + 1, b] - py, 0.0, py - geo[G_BOX + 4, b])
+        ez = max(geo[G_BOX + 2, b] - pz, 0.0, pz - geo[G_BOX + 5, b])
+        buf[b] = ex * ex + ey * ey + ez * ez
+        if buf[b] < first_d:
+            first, first_d = b, buf[b]
+    best, j = _block_closest(px, py, pz, geo, first, np.inf, 0)
+    for b in range(n_blk):
+        if b != first and buf[b] <= best * (1.0 + 1e-9):
+            best, j = _block_closest(px, py, pz, geo, b, best, j)
     ax, ay, az = geo[G_X, j], geo[G_X + 1, j], geo[G_X + 2, j]
     dx, dy, dz = geo[G_SEG, j], geo[G_SEG + 1, j], geo[G_SEG + 2, j]
     dd = dx * dx + dy * dy + dz * dz

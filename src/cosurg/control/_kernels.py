@@ -346,20 +346,25 @@ def lms_predict(
     for a in range(3):
         for i in range(taps):
             win[a, i] = x[a, i]
-    for a in range(3):
-        p = last[a]
-        for k in range(out.shape[0]):
-            y = 0.0
-            for i in range(taps):
-                y += w[a, i] * win[a, i]  # eq. (10): earlier predictions stand in for samples
-            for i in range(taps - 1, 0, -1):
-                win[a, i] = win[a, i - 1]
-            win[a, 0] = y
-            if increments:
-                p += y
-                out[k, a] = p
-            else:
-                out[k, a] = y
+    p0, p1, p2 = last[0], last[1], last[2]
+    for k in range(out.shape[0]):  # the three axes interleaved, each in its own order
+        y0 = y1 = y2 = 0.0
+        for i in range(taps):  # eq. (10): earlier predictions stand in for samples
+            y0 += w[0, i] * win[0, i]
+            y1 += w[1, i] * win[1, i]
+            y2 += w[2, i] * win[2, i]
+        for i in range(taps - 1, 0, -1):
+            win[0, i] = win[0, i - 1]
+            win[1, i] = win[1, i - 1]
+            win[2, i] = win[2, i - 1]
+        win[0, 0], win[1, 0], win[2, 0] = y0, y1, y2
+        if increments:
+            p0 += y0
+            p1 += y1
+            p2 += y2
+            out[k, 0], out[k, 1], out[k, 2] = p0, p1, p2
+        else:
+            out[k, 0], out[k, 1], out[k, 2] = y0, y1, y2
 
 
 # -- the tick ---------------------------------------------------------------------------------

@@ -4,8 +4,9 @@ Used by :mod:`cosurg.study.metrics` (imported there on first use: it imports num
 
 Distance (:func:`distance_to_segments`), exact: the minimum over every segment of the
 same per-segment arithmetic as a full scan. Segments are grouped in blocks of
-:data:`BLOCK`; a block whose bounding box is farther than the best distance so far
-(with a relative margin far above rounding) cannot hold the minimum and is skipped.
+:data:`BLOCK`, and blocks in groups of :data:`SUPER`; a block (or group) whose bounding
+box is farther than the best distance so far (with a relative margin far above
+rounding) cannot hold the minimum and is skipped.
 Each point starts from the block that held the previous point's minimum (a tool path
 moves continuously), so most blocks are skipped.
 """
@@ -21,6 +22,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 BLOCK = 16
+SUPER = 8  # blocks per second-level box
 _MARGIN = 1e-9  # relative slack of the box test, against rounding in either distance
 
 
@@ -46,24 +48,40 @@ def distance_to_segments(
                 hi = max(a[j, k], a[j, k] + ab[j, k])
                 box[b, k] = min(box[b, k], lo)
                 box[b, 3 + k] = max(box[b, 3 + k], hi)
+    n_sup = (n_blk + SUPER - 1) // SUPER  # boxes of SUPER blocks' boxes
+    sup = np.empty((n_sup, 6))
+    for g in range(n_sup):
+        for k in range(3):
+            sup[g, k], sup[g, 3 + k] = np.inf, -np.inf
+        for b in range(g * SUPER, min(n_blk, (g + 1) * SUPER)):
+            for k in range(3):
+                sup[g, k] = min(sup[g, k], box[b, k])
+                sup[g, 3 + k] = max(sup[g, 3 + k], box[b, 3 + k])
     start = 0
     for i in range(p.shape[0]):
         qx, qy, qz = p[i, 0], p[i, 1], p[i, 2]
         best = _block_min(qx, qy, qz, start, a, ab, inv_len2, np.inf)
         best_blk = start
-        for b in range(n_blk):
-            if b == start:
+        for g in range(n_sup):
+            if _box_d2(qx, qy, qz, sup, g) > best * (1.0 + _MARGIN):
                 continue
-            ex = max(box[b, 0] - qx, 0.0, qx - box[b, 3])
-            ey = max(box[b, 1] - qy, 0.0, qy - box[b, 4])
-            ez = max(box[b, 2] - qz, 0.0, qz - box[b, 5])
-            if ex * ex + ey * ey + ez * ez > best * (1.0 + _MARGIN):
-                continue
-            m = _block_min(qx, qy, qz, b, a, ab, inv_len2, best)
-            if m < best:
-                best, best_blk = m, b
+            for b in range(g * SUPER, min(n_blk, (g + 1) * SUPER)):
+                if b == start or _box_d2(qx, qy, qz, box, b) > best * (1.0 + _MARGIN):
+                    continue
+                m = _block_min(qx, qy, qz, b, a, ab, inv_len2, best)
+                if m < best:
+                    best, best_blk = m, b
         start = best_blk
         out[i] = math.sqrt(best)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _box_d2(qx: float, qy: float, qz: float, box: FloatArray, b: int) -> float:
+    """Squared distance from q to box b (lo x, y, z, hi x, y, z)."""
+    ex = max(box[b, 0] - qx, 0.0, qx - box[b, 3])
+    ey = max(box[b, 1] - qy, 0.0, qy - box[b, 4])
+    ez = max(box[b, 2] - qz, 0.0, qz - box[b, 5])
+    return ex * ex + ey * ey + ez * ez
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

@@ -130,10 +130,13 @@ def distance_to_polyline(points: ArrayLike, polyline: ArrayLike) -> FloatArray:
     Returns:
         (N,) distances [mm].
     """
+    return _distances(_positions("points", points), _positions("reference", polyline))
+
+
+def _distances(p: FloatArray, ref: FloatArray) -> FloatArray:
+    """:func:`distance_to_polyline` of validated points (N, 3) and vertices (M, 3)."""
     from cosurg.study._metric_kernels import distance_to_polyline_into
 
-    p = _positions("points", points)
-    ref = _positions("reference", polyline)
     if ref.shape[0] == 1:
         ref = np.vstack([ref, ref])
     out = np.empty(p.shape[0])
@@ -155,11 +158,15 @@ def integrated_path_error(positions: ArrayLike, t: ArrayLike, reference: ArrayLi
     Returns:
         ``PathError(time_mm_s, arc_mm2)``: ∫ d dt [mm·s] and ∫ d ds [mm²].
     """
+    p = _positions("positions", positions, min_len=2)
+    return _path_error(p, _times(t, p.shape[0]), _positions("reference", reference))
+
+
+def _path_error(p: FloatArray, t: FloatArray, ref: FloatArray) -> PathError:
+    """:func:`integrated_path_error` of validated inputs."""
     from cosurg.study._metric_kernels import path_integrals
 
-    p = _positions("positions", positions, min_len=2)
-    tt = _times(t, p.shape[0])
-    time_int, arc_int = path_integrals(p, tt, distance_to_polyline(p, reference))
+    time_int, arc_int = path_integrals(p, t, _distances(p, ref))
     return PathError(float(time_int), float(arc_int))
 
 
@@ -186,9 +193,7 @@ def completion_time(positions: ArrayLike, t: ArrayLike, target: ArrayLike, radiu
 
     p = _positions("positions", positions)
     tt = _times(t, p.shape[0])
-    c = as_point_mm(target, "target")
-    r = _positive("radius", radius)
-    return float(first_entry(p, tt, c, r))
+    return float(first_entry(p, tt, as_point_mm(target, "target"), _positive("radius", radius)))
 
 
 def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:
@@ -201,12 +206,16 @@ def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:
     Returns:
         (N,) speed [mm/s].
     """
+    p = _positions("positions", positions, min_len=3)
+    return _speed(p, _times(t, p.shape[0]))
+
+
+def _speed(p: FloatArray, t: FloatArray) -> FloatArray:
+    """:func:`speed_profile` of validated inputs (N >= 3)."""
     from cosurg.study._metric_kernels import gradient_speed
 
-    p = _positions("positions", positions, min_len=3)
-    tt = _times(t, p.shape[0])
     out = np.empty(p.shape[0])
-    gradient_speed(p, tt, out)
+    gradient_speed(p, t, out)
     return out
 
 

@@ -331,3 +331,11 @@ def test_within_false_leaves_out_only_the_friedman_tests():
     assert lean.kruskal == full.kruskal and lean.groups == full.groups
     assert math.isnan(lean.friedman.p) and lean.friedman.pairwise == ()
     assert "not run" in lean.friedman.note and math.isfinite(full.friedman.p)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 7, 8, 20, 41])
+def test_quartiles_are_numpy_percentile_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    for v in (rng.normal(size=n), rng.integers(0, 3, size=n).astype(float), np.full(n, 2.5)):
+        want = np.percentile(v, [25.0, 50.0, 75.0])
+        assert stats.quartiles(v) == tuple(float(w) for w in want)

@@ -331,6 +331,17 @@ def _perceived_geometry(
     return ref, seg, seg_len, pg
 
 
+@functools.lru_cache(maxsize=64)
+def _start_segment(ref_bytes: bytes, shape: tuple[int, ...], start_bytes: bytes) -> int:
+    """Index of the perceived path's segment closest to the start, where the local
+    searches begin (computed once per reference and start)."""
+    ref, seg, seg_len, _ = _perceived_geometry(ref_bytes, shape)
+    start = np.frombuffer(start_bytes, dtype=np.float64)
+    u = np.clip(np.einsum("ij,ij->i", start - ref[:-1], seg) / seg_len**2, 0.0, 1.0)
+    d2 = np.sum((ref[:-1] + u[:, None] * seg - start) ** 2, axis=1)
+    return int(np.argmin(d2))
+
+
 kernels = lazy_module("cosurg.operators._kernels")
 
 
@@ -386,7 +397,8 @@ class SimulatedParticipant:
         target = as_point_mm(target_mm, "simulated participant target_mm")
         if not (math.isfinite(period_s) and period_s > 0.0):
             raise ConfigError(f"period_s must be > 0, got {period_s}")
-        ref, seg, seg_len, pg = _perceived_geometry(ref.tobytes(), ref.shape)
+        key, ref_mm_shape = ref.tobytes(), ref.shape
+        ref, seg, seg_len, pg = _perceived_geometry(key, ref_mm_shape)
         nseg = len(seg_len)
         self._pg = pg
 
@@ -405,13 +417,10 @@ class SimulatedParticipant:
         pp[K.P_A1], pp[K.P_A2], pp[K.P_B] = a1, a2, b
         self._pp = pp
 
-        # start the local searches from the globally closest segment to the start
-        u = np.clip(np.einsum("ij,ij->i", start - ref[:-1], seg) / seg_len**2, 0.0, 1.0)
-        d2 = np.sum((ref[:-1] + u[:, None] * seg - start) ** 2, axis=1)
         n_delay = max(0, round(p.delay_s / period_s))
         si = self._si
         si[:] = 0
-        si[K.I_J] = si[K.I_JA] = int(np.argmin(d2))
+        si[K.I_J] = si[K.I_JA] = _start_segment(key, ref_mm_shape, start.tobytes())
         si[K.I_NBUF] = n_delay + 1
         self._rb = np.repeat(np.concatenate([start, start])[:, None], n_delay + 1, axis=1)
 

@@ -226,10 +226,10 @@ def rank_tests(
 
     The formulas of ``scipy.stats.kruskal`` (tie-corrected H, chi² survival) and of
     ``scikit_posthocs.posthoc_dunn(p_adjust="bonferroni")`` (Glantz's tie correction;
-    p × number of pairs, capped at 1), computed directly: those two take ~3 ms and
-    ~22 ms a call here (argument handling, a pandas frame), ~55 ms of the ~62 ms a
-    summary-only study's trial costs, and this takes ~60 µs. tests/study/test_stats.py
-    checks it against both libraries.
+    p × number of pairs, capped at 1), computed directly: those two take ~2.6 ms and
+    ~15 ms a call here (argument handling, a pandas frame; measured on 3 groups of 20)
+    and a summary-only study makes 10 calls, for ~1.2 s of trials; this takes ~0.2 ms.
+    tests/study/test_stats.py checks it against both libraries.
 
     Args:
         sizes: the k group sizes (each >= 1), in the order of ``pooled``.

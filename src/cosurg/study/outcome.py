@@ -90,8 +90,8 @@ def trial_outcome(
         "disturbance_y_mm": d[1],
         "disturbance_z_mm": d[2],
     }
-    t = M._times(t, p.shape[0])  # validated once here, for the metrics below
-    pe = M._path_error(p, t, ref) if p.shape[0] >= 2 else M.integrated_path_error(p, t, ref)
+    t = M._times(t, p.shape[0])  # p (>= 2 rows), t and ref validated once, for the metrics
+    pe = M._path_error(p, t, ref)
     out["path_error_mm_s"], out["path_error_mm2"] = pe.time_mm_s, pe.arc_mm2
     out["completion_time_s"] = M.completion_time(p, t, ref[-1], task_config.target_radius_mm)
     ldlj = sparc = None

@@ -56,8 +56,7 @@ def task_tick(
     """Tick k with the hand (hx, hy, hz) [mm]; returns RUNNING, SUCCESS or TIME_LIMIT.
 
     ``task`` holds (period_s, k_dist, dx, dy, dz, r2, tx, ty, tz, tip offset, the
-    robot's time_s, advanced by period_s as ``robot.step`` does, 1.0 to record all,
-    0.0 for only what the trial's outcome reads); ``frame``
+    robot's time_s, advanced by period_s as ``robot.step`` does); ``frame``
     (3, 4) is [R | t] of T_base_task (t in m); ``tool`` (3,) the measured tip [mm],
     updated.
     """
@@ -70,7 +69,7 @@ def task_tick(
     held_rec[k] = False
     t_rec[k] = t
     cx, cy, cz = vec[0, 0], vec[0, 1], vec[0, 2]
-    record_all = task[11] != 0.0  # else outcome only: no command, track, u_a, q, clamp
+    record_all = not par[0].lean  # else outcome only: no command, track, u_a, q, clamp
     for i in range(pred_hand.shape[0]):  # loops: numba's slice assignment costs ~1 us
         for a in range(3):
             pred_hand_rec[k, i, a] = pred_hand[i, a]

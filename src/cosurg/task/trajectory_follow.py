@@ -288,7 +288,7 @@ class TrajectoryFollowTask:
         self._k = 0
         self.done = True
         self.success = False
-        self._task_par = np.zeros(12)
+        self._task_par = np.zeros(11)
         self._record_all = not outcome_only
         if outcome_only:  # never written: NaN (ik_clamped False), see the Args
             for a in (self._pred, self._u_a, self._cmd, self._q):
@@ -384,7 +384,6 @@ class TrajectoryFollowTask:
         self._task_par[:] = (
             self._period, self._k_dist, *self._d, self._r2, self._tx, self._ty, self._tz,
             float(self.robot.kinematics.tip_offset_m), self.robot.time_s,
-            float(self._record_all),
         )  # fmt: skip
         self._device_seed = device_seed
         self.robot.reset(self._q_start)

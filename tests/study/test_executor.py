@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import fcntl
 import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -116,3 +120,48 @@ def test_ray_conforms_and_gives_the_local_results(tasks: list[StudyTask]) -> Non
         got = dict(ray_ex.imap(run_summary_study, tasks))
     assert [n for _, n in socket.if_nameindex()] == outside  # back where it was
     assert [_result(got[i]) for i in range(3)] == [_result(want[i]) for i in range(3)]
+
+
+_HALF_SENT = '''
+import gc, os, struct, sys, time
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.queues import SimpleQueue
+from cosurg.study.executor import process_pool, stop_pool
+
+def half_sent(marker):
+    """Start a 1 MiB result message, send 100 bytes of it, then hang (as if killed)."""
+    results = next(o for o in gc.get_objects() if isinstance(o, SimpleQueue))
+    os.write(results._writer.fileno(), struct.pack("!i", 1 << 20) + b"x" * 100)
+    open(marker, "w").close()
+    time.sleep(600)
+
+if __name__ == "__main__":
+    pool = process_pool(2)
+    fut = pool.submit(half_sent, sys.argv[1])
+    while not os.path.exists(sys.argv[1]):
+        time.sleep(0.01)
+    time.sleep(0.5)  # the pool's manager thread is now blocked reading the message
+    t0 = time.monotonic()
+    stop_pool(pool)
+    assert isinstance(fut.exception(timeout=5), BrokenProcessPool), fut
+    print(f"{time.monotonic() - t0:.3f}")
+'''
+
+
+def test_stopping_a_pool_mid_result_does_not_hang_the_exit(tmp_path: Path) -> None:
+    """A worker killed while it sends a result: the stop and the interpreter's exit end.
+
+    Without ``stop_pool``'s closing of the result pipe's write end, this process hangs
+    at exit, joining a thread blocked on the rest of the message (the CI failure of
+    the SIGTERM test).
+    """
+    script = tmp_path / "half_sent.py"
+    script.write_text(_HALF_SENT)
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, str(script), str(tmp_path / "sent")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert float(proc.stdout) < 10.0  # the stop itself: terminate, join, close
+    assert time.monotonic() - t0 < 60.0

@@ -85,9 +85,9 @@ def _child(
     gizmo: Any,
     reply: Any,
 ) -> None:
-    from cosurg.study.runner import _die_with_parent
+    from cosurg.study.executor import die_with_parent
 
-    _die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     try:
         from cosurg.live.viewer import Viewer
 

@@ -6,9 +6,10 @@ the iterator. Every result is a function of its task alone, so the executor neve
 changes a number, only the wall time. :func:`check_executor` is the conformance
 check every registered executor passes.
 
-* ``local``: ``workers`` processes of this machine (``spawn`` context; the workers
-  die with the parent, as :func:`cosurg.study.runner.run_study`'s), or this process
-  for ``workers = 1``.
+* ``local``: ``workers`` processes of this machine (:func:`process_pool`: ``spawn``
+  context, the workers die with the parent; the same pool as
+  :func:`cosurg.study.runner.run_study`'s), or this process for ``workers = 1``. On an
+  exception the queued work is cancelled and the workers end (:func:`stop_pool`).
 * ``ray``: a Ray cluster (the ``cosurg[ray]`` extra): ``ray.init(address=ADDR)``
   for ``host:port`` or ``auto``, or, without an address, a local one of ``workers``
   CPUs with no dashboard and no usage statistics. An address that does not answer
@@ -29,8 +30,12 @@ import ctypes
 import fcntl
 import multiprocessing
 import os
+import signal
 import socket
 import struct
+import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, Protocol, Self
@@ -43,7 +48,10 @@ __all__ = [
     "LocalExecutor",
     "RayExecutor",
     "check_executor",
+    "die_with_parent",
     "make_executor",
+    "process_pool",
+    "stop_pool",
 ]
 
 
@@ -62,6 +70,70 @@ class Executor(Protocol):
     def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None: ...
 
 
+_WATCHDOG_S = 0.5  # how often a worker checks that its parent is alive
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: exit when ``parent_pid`` dies; leave Ctrl-C to the parent.
+
+    The kernel sends SIGKILL when the parent dies (``prctl(PR_SET_PDEATHSIG)`` on
+    Linux), and a daemon thread also watches the parent's pid every 0.5 s.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+    def watchdog() -> None:  # also where PDEATHSIG does not exist
+        while True:
+            time.sleep(_WATCHDOG_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watchdog, name="cosurg-parent-watchdog", daemon=True).start()
+
+
+def process_pool(workers: int) -> ProcessPoolExecutor:
+    """``workers`` spawn-context processes that die with this one (:func:`die_with_parent`)."""
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=die_with_parent,
+        initargs=(os.getpid(),),
+    )
+
+
+def stop_pool(ex: ProcessPoolExecutor) -> None:
+    """Cancel ``ex``'s queued work and end its workers now, without hanging the exit.
+
+    A worker terminated while it sends a result leaves the pool's manager thread
+    blocked in ``recv()`` on a half-written message: this process holds the result
+    pipe's write end too, so no end-of-file comes, and the interpreter joins that
+    thread at exit forever (CPython 3.11; measured: 2 hangs in 25 SIGTERMs of a
+    2-worker study under load before this fix, 0 in 60 after it, under ``make test``).
+    Once the workers are dead, closing that write end (a private attribute; no public
+    API reaches it) gives the reader its end-of-file, and the pool ends as broken.
+    """
+    pool: Any = ex  # the private parts below are not in typeshed
+    procs = list((pool._processes or {}).values())
+    manager, results = pool._executor_manager_thread, pool._result_queue
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join(timeout=2.0)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=2.0)
+    if results is not None:
+        results._writer.close()
+    if manager is not None:
+        manager.join(timeout=5.0)
+
+
 class LocalExecutor:
     """``workers`` local processes (1: this process), at most 2 x workers tasks in flight."""
 
@@ -75,14 +147,7 @@ class LocalExecutor:
 
     def __enter__(self) -> Self:
         if self.workers > 1:
-            from cosurg.study.runner import _die_with_parent
-
-            self._ex = ProcessPoolExecutor(
-                max_workers=self.workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_die_with_parent,
-                initargs=(os.getpid(),),
-            )
+            self._ex = process_pool(self.workers)
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
@@ -91,15 +156,8 @@ class LocalExecutor:
             return
         if exc_type is None:
             ex.shutdown(wait=True)
-            return
-        procs = multiprocessing.active_children()
-        ex.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # Ctrl-C or an error: nothing keeps running
-            p.terminate()
-        for p in procs:
-            p.join(timeout=2.0)
-            if p.is_alive():
-                p.kill()
+        else:  # Ctrl-C or an error: nothing keeps running
+            stop_pool(ex)
 
     def imap(self, fn: Callable[[Any], Any], tasks: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         if self._ex is None:

@@ -14,7 +14,8 @@
    when its parent dies (``prctl(PR_SET_PDEATHSIG)`` on Linux) and also watches its
    parent's pid, and ignores SIGINT (the parent handles Ctrl-C). When the parent
    stops on an exception (Ctrl-C, SIGTERM turned into one by the CLI, an error), the
-   pending work is cancelled and the workers are terminated.
+   pending work is cancelled and the workers are terminated
+   (:func:`cosurg.study.executor.stop_pool`, which also keeps the exit from hanging).
 3. **Paths.** :func:`cosurg.study.paths.learn_paths`, from the cache where it can.
 4. **Trials.** The design (:func:`cosurg.study.protocol.design`) is inserted into the
    database as pending trials. Trials run in the workers; the main process commits
@@ -32,8 +33,6 @@
 from __future__ import annotations
 
 import json
-import multiprocessing
-import os
 import signal
 import sys
 import threading
@@ -51,6 +50,7 @@ from numpy.typing import NDArray
 
 from cosurg import __version__
 from cosurg.errors import ConfigError, StoreError
+from cosurg.study.executor import process_pool, stop_pool
 from cosurg.study.lock import FolderLock
 from cosurg.study.outcome import trial_outcome
 from cosurg.study.paths import LearnedPath, learn_paths, missing_paths
@@ -81,7 +81,6 @@ OPTIONAL_SAMPLE_FIELDS: tuple[str, ...] = ()
 """Fields stored only where a record has them (none: ``held`` is in every record now)."""
 DB_NAME = "study.db"
 REPORT_NAME = "report.html"
-_WATCHDOG_S = 0.5  # how often a worker checks that its parent is alive
 
 
 @dataclass(frozen=True)
@@ -127,27 +126,6 @@ def _sigterm_as_interrupt() -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------- workers
-def _die_with_parent(parent_pid: int) -> None:
-    """Worker initializer: exit when ``parent_pid`` dies; leave Ctrl-C to the parent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
-
-    def watchdog() -> None:  # also where PDEATHSIG does not exist
-        while True:
-            time.sleep(_WATCHDOG_S)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watchdog, name="cosurg-parent-watchdog", daemon=True).start()
-
-
 def _run_one(
     plan: TrialPlan,
     task_config: Any,
@@ -193,12 +171,7 @@ class _Pool:
         self.workers = workers
         self._ex: ProcessPoolExecutor | None = None
         if workers > 1:
-            self._ex = ProcessPoolExecutor(
-                max_workers=workers,
-                mp_context=multiprocessing.get_context("spawn"),
-                initializer=_die_with_parent,
-                initargs=(os.getpid(),),
-            )
+            self._ex = process_pool(workers)
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
         if self._ex is not None:
@@ -233,15 +206,8 @@ class _Pool:
             return
         if exc_type is None:
             self._ex.shutdown(wait=True)
-            return
-        procs = multiprocessing.active_children()
-        self._ex.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            p.join(timeout=2.0)
-            if p.is_alive():
-                p.kill()
+        else:
+            stop_pool(self._ex)
 
 
 # --------------------------------------------------------------------------- checks

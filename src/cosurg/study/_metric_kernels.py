@@ -37,26 +37,14 @@ def distance_to_segments(
             1 / |ab_j|^2 (0 for zero-length segments); out: (N,) distances.
     """
     n_seg = a.shape[0]
-    n_blk = (n_seg + BLOCK - 1) // BLOCK
-    box = np.empty((n_blk, 6))
-    for b in range(n_blk):
+    seg = np.empty((n_seg, 6))  # each segment's box
+    for j in range(n_seg):
         for k in range(3):
-            box[b, k], box[b, 3 + k] = np.inf, -np.inf
-        for j in range(b * BLOCK, min(n_seg, (b + 1) * BLOCK)):
-            for k in range(3):
-                lo = min(a[j, k], a[j, k] + ab[j, k])
-                hi = max(a[j, k], a[j, k] + ab[j, k])
-                box[b, k] = min(box[b, k], lo)
-                box[b, 3 + k] = max(box[b, 3 + k], hi)
-    n_sup = (n_blk + SUPER - 1) // SUPER  # boxes of SUPER blocks' boxes
-    sup = np.empty((n_sup, 6))
-    for g in range(n_sup):
-        for k in range(3):
-            sup[g, k], sup[g, 3 + k] = np.inf, -np.inf
-        for b in range(g * SUPER, min(n_blk, (g + 1) * SUPER)):
-            for k in range(3):
-                sup[g, k] = min(sup[g, k], box[b, k])
-                sup[g, 3 + k] = max(sup[g, 3 + k], box[b, 3 + k])
+            e = a[j, k] + ab[j, k]
+            seg[j, k], seg[j, 3 + k] = min(a[j, k], e), max(a[j, k], e)
+    box = _merge_boxes(seg, BLOCK)
+    sup = _merge_boxes(box, SUPER)  # boxes of SUPER blocks' boxes
+    n_blk, n_sup = box.shape[0], sup.shape[0]
     start = 0
     for i in range(p.shape[0]):
         qx, qy, qz = p[i, 0], p[i, 1], p[i, 2]
@@ -73,6 +61,22 @@ def distance_to_segments(
                     best, best_blk = m, b
         start = best_blk
         out[i] = math.sqrt(best)
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _merge_boxes(boxes: FloatArray, per: int) -> FloatArray:
+    """(ceil(n / per), 6) boxes, each bounding ``per`` consecutive rows of boxes (n, 6)
+    (lo x, y, z, hi x, y, z)."""
+    n = boxes.shape[0]
+    out = np.empty(((n + per - 1) // per, 6))
+    for g in range(out.shape[0]):
+        for k in range(3):
+            out[g, k], out[g, 3 + k] = np.inf, -np.inf
+        for b in range(g * per, min(n, (g + 1) * per)):
+            for k in range(3):
+                out[g, k] = min(out[g, k], boxes[b, k])
+                out[g, 3 + k] = max(out[g, 3 + k], boxes[b, 3 + k])
+    return out
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

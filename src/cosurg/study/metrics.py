@@ -189,11 +189,16 @@ def completion_time(positions: ArrayLike, t: ArrayLike, target: ArrayLike, radiu
         is never reached (keeps metric arrays numeric; :mod:`cosurg.study.stats` drops
         and counts NaNs).
     """
-    from cosurg.study._metric_kernels import first_entry
-
     p = _positions("positions", positions)
     tt = _times(t, p.shape[0])
-    return float(first_entry(p, tt, as_point_mm(target, "target"), _positive("radius", radius)))
+    return _completion_time(p, tt, as_point_mm(target, "target"), _positive("radius", radius))
+
+
+def _completion_time(p: FloatArray, t: FloatArray, target: FloatArray, radius: float) -> float:
+    """:func:`completion_time` of validated inputs."""
+    from cosurg.study._metric_kernels import first_entry
+
+    return float(first_entry(p, t, target, radius))
 
 
 def speed_profile(positions: ArrayLike, t: ArrayLike) -> FloatArray:

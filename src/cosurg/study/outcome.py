@@ -93,7 +93,7 @@ def trial_outcome(
     t = M._times(t, p.shape[0])  # p (>= 2 rows), t and ref validated once, for the metrics
     pe = M._path_error(p, t, ref)
     out["path_error_mm_s"], out["path_error_mm2"] = pe.time_mm_s, pe.arc_mm2
-    out["completion_time_s"] = M.completion_time(p, t, ref[-1], task_config.target_radius_mm)
+    out["completion_time_s"] = M._completion_time(p, t, ref[-1], task_config.target_radius_mm)
     ldlj = sparc = None
     if p.shape[0] >= 3:  # a speed profile needs three positions
         speed = M._speed(p, t)

@@ -39,7 +39,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 
 from cosurg import __version__
 from cosurg.errors import ConfigError, StoreError
-from cosurg.study.executor import process_pool, stop_pool
+from cosurg.study.executor import LocalExecutor
 from cosurg.study.lock import FolderLock
 from cosurg.study.outcome import trial_outcome
 from cosurg.study.paths import LearnedPath, learn_paths, missing_paths
@@ -159,19 +159,10 @@ def _run_one(
     return plan.id, samples, outcome
 
 
-class _Pool:
-    """A spawn-context process pool whose workers die with the parent.
-
-    ``workers <= 1`` runs everything in this process. On leaving the ``with`` block
-    by an exception, the queued work is cancelled and the workers are terminated,
-    so nothing keeps running after Ctrl-C or SIGTERM.
-    """
-
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-        self._ex: ProcessPoolExecutor | None = None
-        if workers > 1:
-            self._ex = process_pool(workers)
+class _Pool(LocalExecutor):
+    """:class:`~cosurg.study.executor.LocalExecutor` (its pool, and its stop on an
+    exception: nothing keeps running after Ctrl-C or SIGTERM) with the study's two
+    ways to submit: one call (the IRL runs) and calls in order (the trials)."""
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future[Any]:
         if self._ex is not None:
@@ -197,17 +188,6 @@ class _Pool:
             nxt = next(todo, None)
             if nxt is not None:
                 window.append(self._ex.submit(fn, *nxt))
-
-    def __enter__(self) -> _Pool:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
-        if self._ex is None:
-            return
-        if exc_type is None:
-            self._ex.shutdown(wait=True)
-        else:
-            stop_pool(self._ex)
 
 
 # --------------------------------------------------------------------------- checks

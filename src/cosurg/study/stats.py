@@ -326,6 +326,14 @@ def kruskal_dunn(groups: Mapping[str, ArrayLike]) -> TestResult:
     )
 
 
+_FRIEDMAN = ("Friedman", "Wilcoxon signed-rank (Bonferroni)")  # the test, its post-hoc
+
+
+def _friedman_not_run(k: int, n: int, note: str) -> TestResult:
+    """The Friedman result of k modes and n blocks when it is not run: p = nan, no pairs."""
+    return TestResult(*_FRIEDMAN, math.nan, k - 1, math.nan, "n/a", n, math.nan, (), note)
+
+
 def friedman_wilcoxon(blocks: ArrayLike, modes: Sequence[str]) -> TestResult:
     """Friedman test over complete blocks with Wilcoxon signed-rank post-hoc tests.
 
@@ -347,13 +355,11 @@ def friedman_wilcoxon(blocks: ArrayLike, modes: Sequence[str]) -> TestResult:
         notes.append(f"{int(np.count_nonzero(~complete))} incomplete blocks left out")
     x = x[complete]
     n = int(x.shape[0])
-    name, posthoc = "Friedman", "Wilcoxon signed-rank (Bonferroni)"
+    name, posthoc = _FRIEDMAN
     pairs = list(combinations(range(k), 2))
     if k < 3 or n < 2:
         notes.append(f"needs >= 3 modes and >= 2 complete blocks, got {k} and {n}")
-        return TestResult(
-            name, posthoc, math.nan, k - 1, math.nan, "n/a", n, math.nan, (), "; ".join(notes)
-        )
+        return _friedman_not_run(k, n, "; ".join(notes))
     if np.all(np.ptp(x, axis=1) == 0.0):
         notes.append("all values tied within every block: no rank test possible, p reported as 1")
         pw = tuple(PairwiseResult(modes[i], modes[j], 0.0, 1.0, "ns", 0.0) for i, j in pairs)
@@ -446,11 +452,7 @@ def metric_summary(
         table = np.array([[c.get(m, math.nan) for m in modes] for c in cells.values()])
         fr = friedman_wilcoxon(table.reshape(-1, len(modes)), modes)
     else:
-        k = len(modes)
-        fr = TestResult(
-            "Friedman", "Wilcoxon signed-rank (Bonferroni)", math.nan, k - 1, math.nan,
-            "n/a", 0, math.nan, (), "not run (within=False)",
-        )  # fmt: skip
+        fr = _friedman_not_run(len(modes), 0, "not run (within=False)")
     groups = tuple(_summary(m, a[~np.isnan(a)]) for m, a in arrays.items())
     return MetricSummary(str(task), metric, groups, kw, fr)
 
